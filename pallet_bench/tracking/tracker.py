@@ -409,14 +409,16 @@ class Tracker:
         c = self.config
         if not detections:
             return np.zeros((3, 0)), np.zeros(0, bool), np.zeros(0)
-        a = np.array([(d.x, d.y, d.yaw, d.score) for d in detections], dtype=float)  # yaw None -> nan
+        # (4, m) rows x, y, yaw, score; one list per row is the cheapest way in (yaw None -> nan)
+        a = np.array([[d.x for d in detections], [d.y for d in detections], [d.yaw for d in detections],
+                      [d.score for d in detections]], dtype=float)
         if c.min_score > 0:
-            a = a[a[:, 3] >= c.min_score]
-        if a.shape[0] > 1 and self._nms_radius > 0:
-            keep = nms(a[:, :2], a[:, 3], self._nms_radius)
-            if keep.size < a.shape[0]:
-                a = a[keep]
-        z = a[:, :3].T.copy()
+            a = a[:, a[3] >= c.min_score]
+        if a.shape[1] > 1 and self._nms_radius > 0:
+            keep = nms(a[:2].T, a[3], self._nms_radius)
+            if keep.size < a.shape[1]:
+                a = a[:, keep]
+        z = a[:3]
         has_yaw = z[2] == z[2]  # not NaN
         if np.count_nonzero(has_yaw) < has_yaw.size:
             z[2, ~has_yaw] = 0.0
@@ -428,7 +430,7 @@ class Tracker:
             z += np.array([[px], [py], [pth + math.pi]])
             np.remainder(z[2], 2 * math.pi, out=z[2])
             z[2] -= math.pi
-        return z, has_yaw, a[:, 3]
+        return z, has_yaw, a[3]
 
     @staticmethod
     def _assign_confirmed_first(d2, gate, conf) -> tuple[np.ndarray, np.ndarray]:
