@@ -234,3 +234,50 @@ def test_inner_row_veto_flags_a_row_in_front_only():
     flags = [FrcnnDetector._inner_rows(p, [face, None]).tolist()
              for p in (row_in_front, body_behind, two_ahead, one_ahead)]
     assert flags == [[True, False], [False, False], [True, False], [False, False]]
+
+
+@pytest.mark.skipif(not wfile.shipped_path("fast").is_file(), reason="shipped fast weights not built yet")
+def test_region_pose_is_the_best_lines_face_in_the_box_else_the_fit():
+    """`pose="lines"` (default): a region's pose is the best `lines` hypothesis (score >=
+    pose_min_score) inside its box; a box holding none falls back to the line fit, which
+    `pose="fit"` always uses."""
+    from pallet_bench.plugins import registry
+    from pallet_bench_lines.detector import LinesDetector
+
+    assert FrcnnConfig().pose == "lines"
+    face = (1.6, 0.25, np.pi - 0.15)
+    scan = pallet_scan(face)
+    points = scan.points()
+    spec = registry().get("frcnn")
+    det_lines, det_fit = spec.make({}), spec.make({"pose": "fit"})
+    best = max(LinesDetector().detect(scan), key=lambda d: d.score)
+    rc = det_lines.grid.to_pixel(np.array([[best.x - 0.1, best.y - 0.45], [best.x + 0.1, best.y + 0.45]]))
+    on_face = [rc[:, 1].min(), rc[:, 0].min(), rc[:, 1].max(), rc[:, 0].max()]
+    rc = det_lines.grid.to_pixel(np.array([[3.0, -2.7], [3.5, -2.5]]))      # a stretch of wall only
+    on_wall = [rc[:, 1].min(), rc[:, 0].min(), rc[:, 1].max(), rc[:, 0].max()]
+    boxes = np.array([on_face, on_wall], np.float64)
+    got = det_lines._poses(scan, points, boxes)
+    assert got[0] == (best.x, best.y, best.yaw)
+    assert got[1] == fit_face(points_in_box(points, det_lines.grid, boxes[1]))
+    assert det_fit._poses(scan, points, boxes) == [fit_face(points_in_box(points, det_fit.grid, b)) for b in boxes]
+    with pytest.raises(ValueError, match="pose must be"):
+        FrcnnConfig(pose="box")
+
+
+@pytest.mark.skipif(not wfile.shipped_path("fast").is_file(), reason="shipped fast weights not built yet")
+def test_region_pose_does_not_slide_by_a_block_on_pdt(pdt_dir):
+    """PDT #train files where the region's line fit put the face a block (~0.35 m) to the
+    side of the labelled one (Class1 Scan182, Scan202): with `pose="lines"` every scan's
+    best detection lies within 0.1 m of the label."""
+    from pallet_bench.plugins import registry
+    from pallet_bench.sources import open_dataset
+
+    det = registry().get("frcnn").make({})
+    seqs = {s.name: s for s in open_dataset(f"pdt:{pdt_dir}#class1").sequences()
+            if s.name in ("Class1/Scan182", "Class1/Scan202")}
+    assert len(seqs) == 2
+    for seq in seqs.values():
+        for t, scan in enumerate(seq.scans):
+            label = seq.truth.in_sensor_frame(t)[0]
+            best = max(det.detect(scan), key=lambda d: d.score)
+            assert np.hypot(best.x - label[0], best.y - label[1]) < 0.1, (seq.name, t)

@@ -23,10 +23,20 @@ class FrcnnConfig:
     # inner 800 row (a pallet showing its 1200 side: most of PDT's Class2 look-alikes), not a
     # front face: dropped. A geometric check after the networks, not learned (docs/frcnn.md).
     ahead_veto: bool = True
+    # the face pose of a region: "lines", the best `lines` face hypothesis (its check of the
+    # block/opening pattern on the beams) scoring >= pose_min_score inside the region, else
+    # the line fit of the region's points; "fit": always that fit. The fit alone slides a
+    # face by a block when the region holds another block-like return on the face line
+    # (PDT #train AP 0.930 -> 0.954 with "lines", sim:standard 0.642 -> 0.643; docs/frcnn.md).
+    pose: str = "lines"
+    pose_min_score: float = 0.3
+    pose_box_pad_px: float = 3.0    # a hypothesis this far outside the region's box still counts
 
     def __post_init__(self):
         if self.config not in ARCHS:
             raise ValueError(f"config must be one of {', '.join(ARCHS)}, not '{self.config}'")
+        if self.pose not in ("lines", "fit"):
+            raise ValueError(f"pose must be 'lines' or 'fit', not '{self.pose}'")
         if not 0.0 <= self.score_min <= 1.0:
             raise ValueError("score_min must lie in [0, 1]")
 

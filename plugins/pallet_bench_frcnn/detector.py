@@ -61,6 +61,11 @@ class FrcnnDetector:
         if config.threads:
             self.torch.set_num_threads(config.threads)
         self._warned: set[str] = set()
+        self._lines = None
+        if config.pose == "lines":
+            from pallet_bench_lines.detector import LinesDetector
+
+            self._lines = LinesDetector()
 
     # --- field notes: the weights know what they were trained for; say so once when input leaves it
     def _warn_once(self, key: str, msg: str) -> None:
@@ -124,6 +129,28 @@ class FrcnnDetector:
             out[fitted] = inner_row_cost(points, pose[:, :2], along, FACE_800) > 0
         return out
 
+    def _poses(self, scan: Scan, points: np.ndarray, boxes: np.ndarray) -> list:
+        """Each region's face (x, y, yaw) or None: the best `lines` hypothesis inside the
+        box when `pose` is "lines" and one scores enough, else the fit of its points."""
+        if not len(boxes):
+            return []
+        hyps = self._lines.detect(scan) if self._lines is not None else []
+        hyps = [h for h in hyps if h.score >= self.config.pose_min_score and h.yaw is not None]
+        if hyps:
+            rc = self.grid.to_pixel(np.array([(h.x, h.y) for h in hyps], np.float64))
+            hs = np.array([h.score for h in hyps])
+        faces, pad = [], self.config.pose_box_pad_px
+        for x0, y0, x1, y1 in boxes:
+            face = None
+            if hyps:
+                inside = np.flatnonzero((rc[:, 1] >= x0 - pad) & (rc[:, 1] <= x1 + pad)
+                                        & (rc[:, 0] >= y0 - pad) & (rc[:, 0] <= y1 + pad))
+                if inside.size:
+                    h = hyps[inside[np.argmax(hs[inside])]]
+                    face = (h.x, h.y, h.yaw)
+            faces.append(face if face is not None else fit_face(points_in_box(points, self.grid, (x0, y0, x1, y1))))
+        return faces
+
     def detect_timed(self, scan: Scan) -> tuple[list[Detection], dict[str, float]]:
         """Detections and the seconds spent per stage (bitmap, networks, pose, fine)."""
         t0 = time.perf_counter()
@@ -135,7 +162,7 @@ class FrcnnDetector:
         t2 = time.perf_counter()
         keep = scores >= self.config.score_min
         boxes, scores = boxes[keep], scores[keep]
-        faces = [fit_face(points_in_box(points, self.grid, box)) for box in boxes]
+        faces = self._poses(scan, points, boxes)
         t3 = time.perf_counter()
         if self.fine is not None:
             # The 1 cm look decides where a face pose was fitted; a region without one keeps its score.
