@@ -190,3 +190,22 @@ def test_ahead_cost_charges_inner_rows_not_front_faces(detectors):
     facing = _Beams(scan_of(eur(front), seed=0), cfg.max_range)
     assert det._ahead_cost(facing, np.array([[2.0, 0.0]]), np.array([[0.0, 1.0]])).tolist() == [0.0]
 
+
+
+def test_block_distance_is_the_nearest_of_the_nine_blocks():
+    """`block_distance` (rows x columns of the block grid) gives bit for bit the least of the
+    distances to each of the nine blocks (inside a block: to its nearest edge), on random
+    points and on the blocks' corners, edges and centres."""
+    from pallet_bench_icp.detector import block_distance
+    r = block_rectangles()
+    rng = np.random.default_rng(4)
+    q = np.concatenate([np.column_stack([rng.uniform(-0.3, 1.5, 20000), rng.uniform(-0.7, 0.7, 20000)]),
+                        r[:, :2], r[:, 2:], r[:, [0, 3]], 0.5 * (r[:, :2] + r[:, 2:]),
+                        np.column_stack([r[:, 0], 0.5 * (r[:, 1] + r[:, 3])])])
+    x, y = q[:, :1], q[:, 1:]
+    outside = np.hypot(np.maximum(np.maximum(r[:, 0] - x, x - r[:, 2]), 0.0),
+                       np.maximum(np.maximum(r[:, 1] - y, y - r[:, 3]), 0.0))
+    inside = np.minimum(np.minimum(x - r[:, 0], r[:, 2] - x), np.minimum(y - r[:, 1], r[:, 3] - y))
+    brute = np.where(outside > 0, outside, np.maximum(inside, 0.0)).min(axis=1)
+    assert np.array_equal(block_distance(q), brute)
+    assert block_distance(np.array([[0.0725, 0.0], [-0.1, 0.0]])).tolist() == pytest.approx([0.0725, 0.1])

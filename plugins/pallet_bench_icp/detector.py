@@ -112,18 +112,27 @@ def model_outline(step: float, rows: int = 3, sides: bool = True) -> np.ndarray:
 
 
 _RECTS = block_rectangles()                                     # (9, 4), fixed geometry
+# the blocks are a grid: 3 rows along the 1200 side (x) times 3 columns along the face (y)
+_ROWS_X = np.unique(_RECTS[:, [0, 2]], axis=0)                  # (3, 2) x0, x1 of each row
+_COLS_Y = np.unique(_RECTS[:, [1, 3]], axis=0)                  # (3, 2) y0, y1 of each column
+assert len(_ROWS_X) * len(_COLS_Y) == len(_RECTS), "block_distance assumes the blocks form a grid"
 
 
 def block_distance(q: np.ndarray) -> np.ndarray:
     """Exact distance of body-frame points (K, 2) to the nearest block outline (0 inside
-    a block would be wrong for a scanner: inside points are as far as the nearest edge)."""
-    rect = _RECTS
-    x, y = q[:, :1], q[:, 1:]
-    dx = np.maximum(np.maximum(rect[:, 0] - x, x - rect[:, 2]), 0.0)
-    dy = np.maximum(np.maximum(rect[:, 1] - y, y - rect[:, 3]), 0.0)
-    outside = np.hypot(dx, dy)
-    inside = np.minimum(np.minimum(x - rect[:, 0], rect[:, 2] - x), np.minimum(y - rect[:, 1], rect[:, 3] - y))
-    return np.where(outside > 0, outside, np.maximum(inside, 0.0)).min(axis=1)
+    a block would be wrong for a scanner: inside points are as far as the nearest edge).
+
+    Per axis, m = max(x0 - x, x - x1) is the signed distance to the nearest row (column)
+    of blocks: > 0 outside it, minus the distance to its nearer edge inside. Outside every
+    block the nearest one is in the nearest row and the nearest column, at
+    hypot(max(mx, 0), max(my, 0)); inside a block its nearest edge is min(-mx, -my) away
+    (the other blocks are further: the gaps between blocks are wider than a block). The
+    same numbers as the distance to each of the nine blocks and the least of them, from
+    (K, 3) arrays instead of (K, 9)."""
+    mx = np.maximum(_ROWS_X[:, 0] - q[:, :1], q[:, :1] - _ROWS_X[:, 1]).min(axis=1)
+    my = np.maximum(_COLS_Y[:, 0] - q[:, 1:], q[:, 1:] - _COLS_Y[:, 1]).min(axis=1)
+    outside = np.hypot(np.maximum(mx, 0.0), np.maximum(my, 0.0))
+    return np.where(outside > 0, outside, np.maximum(-np.maximum(mx, my), 0.0))
 
 
 class _Beams:
@@ -168,6 +177,8 @@ class ICPDetector:
                                                     max_iteration=self.config.iterations)
         outline = model_outline(self.config.model_step, self.config.icp_rows, self.config.icp_sides)
         self._model = np.column_stack([outline, np.zeros(len(outline))])
+        # open3d only reads the target (and builds its KD-tree in each call): one for every scan
+        self._target = self._o3d.geometry.PointCloud(self._o3d.utility.Vector3dVector(self._model))
         self._depth = block_rectangles()[3 * self.config.icp_rows - 1, 2]     # back of the last modelled row
         self._face = FACE_800.block_intervals()
         self._edges, self._codes = face_regions(self._face, self.config.edge_margin, BEYOND)
@@ -287,8 +298,6 @@ class ICPDetector:
         # the source: returns around the modelled rows of blocks (inner rows not modelled
         # would only pull the model)
         in_src = _in_footprint(q, cfg.footprint_margin) & (q[..., 0] < self._depth + cfg.footprint_margin)
-        # a fresh target cloud per scan: open3d objects carry nothing from one scan to the next
-        target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(self._model))
         reg = o3d.pipelines.registration
         pairs, kept = [], []
         for p in range(len(c)):
@@ -297,7 +306,7 @@ class ICPDetector:
                 continue
             xyz = np.zeros((len(src), 3))
             xyz[:, :2] = pts[src]
-            res = reg.registration_icp(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz)), target,
+            res = reg.registration_icp(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz)), self._target,
                                        cfg.max_correspondence, _se2_matrix(_inverse(body[p])),
                                        self._estimation, self._criteria)
             corr = np.asarray(res.correspondence_set)
