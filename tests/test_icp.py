@@ -106,7 +106,8 @@ def test_block_runs_spans_on_line_returns_per_block():
 
 
 def test_grouped_kabsch_is_the_per_group_solution():
-    from pallet_bench_icp.detector import _inverse, _inverse_all, _kabsch_2d, _kabsch_2d_grouped
+    from pallet_bench_icp.detector import (_inverse, _inverse_all, _kabsch_2d, _kabsch_2d_grouped, _se2_matrices,
+                                           _se2_matrix)
     rng = np.random.default_rng(1)
     sizes = [7, 30, 12]
     a = rng.uniform(-1, 1, (sum(sizes), 2))
@@ -116,6 +117,15 @@ def test_grouped_kabsch_is_the_per_group_solution():
     for k in range(3):
         assert np.allclose(got[k], _kabsch_2d(a[group == k], b[group == k]), atol=1e-12)
         assert np.allclose(_inverse_all(got)[k], _inverse(got[k]), atol=1e-12)
+        assert np.array_equal(_se2_matrices(got)[k], _se2_matrix(got[k]))
+    # the sums in point order, one bincount per column (how the poses were computed before
+    # the four columns shared one): the same bits
+    n = np.bincount(group).astype(float)[:, None]
+    ca = np.stack([np.bincount(group, a[:, i]) for i in (0, 1)], axis=1) / n
+    cb = np.stack([np.bincount(group, b[:, i]) for i in (0, 1)], axis=1) / n
+    da, db = a - ca[group], b - cb[group]
+    h = [np.bincount(group, da[:, i] * db[:, j]) for i, j in ((0, 0), (0, 1), (1, 0), (1, 1))]
+    assert np.array_equal(got[:, 2], np.arctan2(h[1] - h[2], h[0] + h[3]))
 
 
 def test_near_points_keep_every_return_a_footprint_can_reach(detectors):
@@ -207,5 +217,5 @@ def test_block_distance_is_the_nearest_of_the_nine_blocks():
                        np.maximum(np.maximum(r[:, 1] - y, y - r[:, 3]), 0.0))
     inside = np.minimum(np.minimum(x - r[:, 0], r[:, 2] - x), np.minimum(y - r[:, 1], r[:, 3] - y))
     brute = np.where(outside > 0, outside, np.maximum(inside, 0.0)).min(axis=1)
-    assert np.array_equal(block_distance(q), brute)
-    assert block_distance(np.array([[0.0725, 0.0], [-0.1, 0.0]])).tolist() == pytest.approx([0.0725, 0.1])
+    assert np.array_equal(block_distance(q[:, 0], q[:, 1]), brute)
+    assert block_distance(np.array([0.0725, -0.1]), np.zeros(2)).tolist() == pytest.approx([0.0725, 0.1])

@@ -118,8 +118,8 @@ _COLS_Y = np.unique(_RECTS[:, [1, 3]], axis=0)                  # (3, 2) y0, y1 
 assert len(_ROWS_X) * len(_COLS_Y) == len(_RECTS), "block_distance assumes the blocks form a grid"
 
 
-def block_distance(q: np.ndarray) -> np.ndarray:
-    """Exact distance of body-frame points (K, 2) to the nearest block outline (0 inside
+def block_distance(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Exact distance of body-frame points (x, y (K,) each) to the nearest block outline (0 inside
     a block would be wrong for a scanner: inside points are as far as the nearest edge).
 
     Per axis, m = max(x0 - x, x - x1) is the signed distance to the nearest row (column)
@@ -129,8 +129,9 @@ def block_distance(q: np.ndarray) -> np.ndarray:
     (the other blocks are further: the gaps between blocks are wider than a block). The
     same numbers as the distance to each of the nine blocks and the least of them, from
     (K, 3) arrays instead of (K, 9)."""
-    mx = np.maximum(_ROWS_X[:, 0] - q[:, :1], q[:, :1] - _ROWS_X[:, 1]).min(axis=1)
-    my = np.maximum(_COLS_Y[:, 0] - q[:, 1:], q[:, 1:] - _COLS_Y[:, 1]).min(axis=1)
+    x, y = x[:, None], y[:, None]
+    mx = np.minimum.reduce(np.maximum(_ROWS_X[:, 0] - x, x - _ROWS_X[:, 1]), axis=1)
+    my = np.minimum.reduce(np.maximum(_COLS_Y[:, 0] - y, y - _COLS_Y[:, 1]), axis=1)
     outside = np.hypot(np.maximum(mx, 0.0), np.maximum(my, 0.0))
     return np.where(outside > 0, outside, np.maximum(-np.maximum(mx, my), 0.0))
 
@@ -179,8 +180,17 @@ class ICPDetector:
         self._model = np.column_stack([outline, np.zeros(len(outline))])
         # open3d only reads the target (and builds its KD-tree in each call): one for every scan
         self._target = self._o3d.geometry.PointCloud(self._o3d.utility.Vector3dVector(self._model))
-        self._depth = block_rectangles()[3 * self.config.icp_rows - 1, 2]     # back of the last modelled row
-        self._face = FACE_800.block_intervals()
+        self._model_2d = outline
+        cfg = self.config
+        depth = block_rectangles()[3 * cfg.icp_rows - 1, 2]             # back of the last modelled row
+        # the ICP source box: x in (-footprint_margin, _src_depth), |y| < _src_half
+        self._src_depth = min(depth + cfg.footprint_margin, PALLET_LENGTH - 0.03)
+        self._src_half = PALLET_WIDTH / 2 + cfg.footprint_margin
+        self._face = iv = FACE_800.block_intervals()
+        self._centres = iv.mean(axis=1)
+        reach = 0.5 * FACE_800.opening - 0.03             # centring: stay inside the neighbouring openings
+        self._reach_lo, self._reach_hi = iv[:, :1] - reach, iv[:, 1:] + reach       # (B, 1)
+        self._span_hi, self._span_lo = (iv[:, 1] - iv[:, 0]) + 0.03, 0.4 * (iv[:, 1] - iv[:, 0])
         self._edges, self._codes = face_regions(self._face, self.config.edge_margin, BEYOND)
         self._trig: dict = {}          # the rays of the last scanner geometry seen (not scan state)
 
@@ -289,84 +299,91 @@ class ICPDetector:
         """Faces (P, 2) centres and directions after ICP, with their fitness and inlier RMSE
         (metres), for the P proposals `c`, `d`; faces whose ICP had too little support are
         left out. Only the open3d calls loop over the proposals: the selection of each
-        source, the 2D solve, the centring and the fitness are done for all at once."""
+        source, the 2D solve, the centring and the fitness are done for all at once (a
+        few faces: numpy's per-call cost is most of the work, so few calls)."""
         cfg, o3d = self.config, self._o3d
-        into = np.stack([-d[:, 1], d[:, 0]], axis=1)
-        into[(into * c).sum(axis=1) < 0] *= -1             # body x axis: away from the sensor
-        body = np.column_stack([c, np.arctan2(into[:, 1], into[:, 0])])
-        q = _to_body_all(pts, body)                         # (P, N, 2)
+        into = d[:, ::-1] * _TURN                           # the face's normal ...
+        into[np.add.reduce(into * c, axis=1) < 0] *= -1    # ... away from the sensor: body x axis
+        body = np.empty((len(c), 3))
+        body[:, :2] = c
+        body[:, 2] = np.arctan2(into[:, 1], into[:, 0])
+        qx, qy = _to_body_all(pts, body)                    # (P, N) each
         # the source: returns around the modelled rows of blocks (inner rows not modelled
         # would only pull the model)
-        in_src = _in_footprint(q, cfg.footprint_margin) & (q[..., 0] < self._depth + cfg.footprint_margin)
+        in_src = (qx > -cfg.footprint_margin) & (qx < self._src_depth) & (np.abs(qy) < self._src_half)
+        start = _se2_matrices(_inverse_all(body))           # open3d's initial guesses: sensor -> body
+        xyz = np.zeros((len(pts), 3))
+        xyz[:, :2] = pts
         reg = o3d.pipelines.registration
-        pairs, kept = [], []
+        seen, model, kept = [], [], []
         for p in range(len(c)):
-            src = np.flatnonzero(in_src[p])
+            src = in_src[p].nonzero()[0]
             if len(src) < cfg.min_support:
                 continue
-            xyz = np.zeros((len(src), 3))
-            xyz[:, :2] = pts[src]
-            res = reg.registration_icp(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz)), self._target,
-                                       cfg.max_correspondence, _se2_matrix(_inverse(body[p])),
-                                       self._estimation, self._criteria)
+            res = reg.registration_icp(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz[src])), self._target,
+                                       cfg.max_correspondence, start[p], self._estimation, self._criteria)
             corr = np.asarray(res.correspondence_set)
             if len(corr) >= cfg.min_support:
-                pairs.append((src[corr[:, 0]], corr[:, 1]))
+                seen.append(src[corr[:, 0]])
+                model.append(corr[:, 1])
                 kept.append(p)
         if not kept:
             return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0)
         # back to SE(2): with every point at z = 0, open3d's 3D solution may include a turn
         # about an in-plane axis (a mirror image in 2D); its final correspondences fix the
         # 2D pose exactly (one closed-form Kabsch step in the plane per face)
-        group = np.concatenate([np.full(len(i), k) for k, (i, _) in enumerate(pairs)])
-        seen = pts[np.concatenate([i for i, _ in pairs])]
-        model = self._model[np.concatenate([m for _, m in pairs]), :2]
-        body = _inverse_all(_kabsch_2d_grouped(seen, model, group, len(kept)))
-        q = _to_body_all(pts, body)
+        group = np.repeat(np.arange(len(kept)), [len(i) for i in seen])
+        body = _inverse_all(_kabsch_2d_grouped(pts[np.concatenate(seen)], self._model_2d[np.concatenate(model)],
+                                               group, len(kept)))
+        qx, qy = _to_body_all(pts, body)
+        cos, sin = np.cos(body[:, 2]), np.sin(body[:, 2])
+        out_c = body[:, :2].copy()
         if cfg.centre_from_blocks:
-            shift = self._centring_shift(q, in_src[kept])
-            cos, sin = np.cos(body[:, 2]), np.sin(body[:, 2])
-            body = np.column_stack([body[:, 0] - sin * shift, body[:, 1] + cos * shift, body[:, 2]])
-            q[..., 1] -= shift[:, None]                     # the slide is along the body's y axis
-        # fitness over the returns inside the footprint: open3d's own also counts the
-        # wall behind and the clutter around the pallet
-        inside = _in_footprint(q, 0.03)
+            shift = self._centring_shift(qx, qy, in_src[kept])
+            out_c[:, 0] -= sin * shift
+            out_c[:, 1] += cos * shift
+            qy -= shift[:, None]                            # the slide is along the body's y axis
+        # fitness over the returns inside the footprint (open3d's own also counts the wall
+        # behind and the clutter around the pallet), but not just behind it: the scanner
+        # never sees the back of the back blocks, and a wall there would pull the model in
+        inside = (qx > -0.03) & (qx < PALLET_LENGTH - 0.03) & (np.abs(qy) < PALLET_WIDTH / 2 + 0.03)
         dist = np.full(inside.shape, np.inf)
-        dist[inside] = block_distance(q[inside])
-        good = inside & (dist < cfg.inlier_distance)
-        n_in, n_good = inside.sum(axis=1), good.sum(axis=1)
+        dist[inside] = block_distance(qx[inside], qy[inside])
+        good = dist < cfg.inlier_distance                   # (inf outside the footprint)
+        n_in, n_good = np.add.reduce(inside, axis=1), np.add.reduce(good, axis=1)
         ok = (n_in >= cfg.min_support) & (n_good >= cfg.min_support)
         fit = n_good / np.maximum(n_in, 1)
-        rmse = np.sqrt((np.where(good, dist, 0.0) ** 2).sum(axis=1) / np.maximum(n_good, 1))
-        into = np.stack([np.cos(body[:, 2]), np.sin(body[:, 2])], axis=1)
-        return body[ok, :2], np.stack([-into[ok, 1], into[ok, 0]], axis=1), fit[ok], rmse[ok]
+        rmse = np.sqrt(np.add.reduce(np.where(good, dist, 0.0) ** 2, axis=1) / np.maximum(n_good, 1))
+        out_d = np.empty_like(out_c)
+        out_d[:, 0], out_d[:, 1] = -sin, cos
+        return out_c[ok], out_d[ok], fit[ok], rmse[ok]
 
     def _centre_on_blocks(self, src: np.ndarray, body: np.ndarray) -> np.ndarray:
         """One face (body pose (3,)) slid along its line by `_centring_shift` on the returns
         `src` (K, 2)."""
-        shift = self._centring_shift(_to_body_all(src, body[None]), np.ones((1, len(src)), bool))[0]
+        qx, qy = _to_body_all(src, body[None])
+        shift = self._centring_shift(qx, qy, np.ones((1, len(src)), bool))[0]
         c, s = np.cos(body[2]), np.sin(body[2])
         return np.array([body[0] - s * shift, body[1] + c * shift, body[2]])
 
-    def _centring_shift(self, q: np.ndarray, src: np.ndarray) -> np.ndarray:
+    def _centring_shift(self, qx: np.ndarray, qy: np.ndarray, src: np.ndarray) -> np.ndarray:
         """How far (P,) to slide each fitted face along its line (its body y axis) so that
-        the blocks' returns among its ICP source (`src` (P, N) of the points `q` (P, N, 2)
-        in its body frame) are centred on the model's blocks; 0 where no block's returns
-        are clean. Point-to-point ICP pins the face line well but its position along the
-        line only weakly (a few returns at the block edges pull it); the middle of each
-        block's returns is symmetric even where real blocks are narrower than the model's
-        (PDT's are)."""
-        on = src & (np.abs(q[..., 0]) < self.config.line_tol)
-        y = q[:, None, :, 1]
-        iv = self._face
-        reach = 0.5 * FACE_800.opening - 0.03             # stay inside the neighbouring openings
-        sel = on[:, None, :] & (y >= iv[None, :, :1] - reach) & (y <= iv[None, :, 1:] + reach)
-        lo = np.where(sel, y, np.inf).min(axis=2)         # (P, B)
-        hi = np.where(sel, y, -np.inf).max(axis=2)
-        w = iv[:, 1] - iv[:, 0]
-        clean = (sel.sum(axis=2) >= 2) & (hi - lo <= w + 0.03) & (hi - lo >= 0.4 * w)
-        off = np.where(clean, 0.5 * (lo + hi) - iv.mean(axis=1), 0.0)
-        return off.sum(axis=1) / np.maximum(clean.sum(axis=1), 1)
+        the blocks' returns among its ICP source (`src` (P, N) of the points `qx`, `qy`
+        (P, N) in its body frame) are centred on the model's blocks; 0 where no block's
+        returns are clean. Point-to-point ICP pins the face line well but its position
+        along the line only weakly (a few returns at the block edges pull it); the middle
+        of each block's returns is symmetric even where real blocks are narrower than the
+        model's (PDT's are)."""
+        on = src & (np.abs(qx) < self.config.line_tol)
+        y = qy[:, None, :]
+        # returns within reach of each block (P, B, N); reach: inside the neighbouring openings
+        sel = on[:, None, :] & (y >= self._reach_lo) & (y <= self._reach_hi)
+        lo = np.minimum.reduce(np.where(sel, y, np.inf), axis=2)      # (P, B)
+        hi = np.maximum.reduce(np.where(sel, y, -np.inf), axis=2)
+        span = hi - lo
+        clean = (np.add.reduce(sel, axis=2) >= 2) & (span <= self._span_hi) & (span >= self._span_lo)
+        off = np.where(clean, 0.5 * (lo + hi) - self._centres, 0.0)
+        return np.add.reduce(off, axis=1) / np.maximum(np.add.reduce(clean, axis=1), 1)
 
     # -- the beam-by-beam check of faces, vectorised over P proposals --------------------------
     def _check(self, beams: _Beams, c: np.ndarray, d: np.ndarray):
@@ -445,23 +462,12 @@ class ICPDetector:
                           yaw=float(np.arctan2(n[i, 1], n[i, 0]))) for i in kept]
 
 
-def _to_body_all(pts: np.ndarray, body: np.ndarray) -> np.ndarray:
-    """Points (N, 2) in each of P body frames (P, 3): (P, N, 2)."""
+def _to_body_all(pts: np.ndarray, body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points (N, 2) in each of P body frames (P, 3): x and y, (P, N) each."""
     c, s = np.cos(body[:, 2])[:, None], np.sin(body[:, 2])[:, None]
-    dx = pts[None, :, 0] - body[:, :1]
-    dy = pts[None, :, 1] - body[:, 1:2]
-    q = np.empty((len(body), len(pts), 2))
-    q[..., 0] = c * dx + s * dy
-    q[..., 1] = c * dy - s * dx
-    return q
-
-
-def _in_footprint(q: np.ndarray, margin: float) -> np.ndarray:
-    """Body-frame points within `margin` of the pallet's footprint, but not behind it: the
-    scanner never sees the back of the back blocks, and a wall the pallet stands against
-    would pull the model into it."""
-    return ((q[..., 0] > -margin) & (q[..., 0] < PALLET_LENGTH - 0.03)
-            & (np.abs(q[..., 1]) < PALLET_WIDTH / 2 + margin))
+    dx = pts[:, 0] - body[:, :1]
+    dy = pts[:, 1] - body[:, 1:2]
+    return c * dx + s * dy, c * dy - s * dx
 
 
 def _kabsch_2d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -476,24 +482,46 @@ def _kabsch_2d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _kabsch_2d_grouped(a: np.ndarray, b: np.ndarray, group: np.ndarray, n: int) -> np.ndarray:
     """`_kabsch_2d` of each group of point pairs (a[k], b[k]) with `group` k in 0..n-1, all
-    at once: (n, 3)."""
+    at once: (n, 3). The sums are `np.bincount`'s (in point order), of the four columns
+    [a, b] together: bin 4 * group + column."""
     count = np.bincount(group, minlength=n).astype(np.float64)
-    ca = np.stack([np.bincount(group, a[:, i], n) for i in (0, 1)], axis=1) / count[:, None]
-    cb = np.stack([np.bincount(group, b[:, i], n) for i in (0, 1)], axis=1) / count[:, None]
-    da, db = a - ca[group], b - cb[group]
-    h00 = np.bincount(group, da[:, 0] * db[:, 0], n)
-    h01 = np.bincount(group, da[:, 0] * db[:, 1], n)
-    h10 = np.bincount(group, da[:, 1] * db[:, 0], n)
-    h11 = np.bincount(group, da[:, 1] * db[:, 1], n)
-    yaw = np.arctan2(h01 - h10, h00 + h11)
+    key = (group[:, None] * 4 + _COLUMNS).ravel()
+    ab = np.concatenate([a, b], axis=1)
+    mean = np.bincount(key, ab.ravel(), 4 * n).reshape(n, 4) / count[:, None]       # ca | cb
+    dab = ab - mean[group]
+    h = np.bincount(key, (dab[:, _H_A] * dab[:, _H_B]).ravel(), 4 * n).reshape(n, 4)   # h00 h01 h10 h11
+    yaw = np.arctan2(h[:, 1] - h[:, 2], h[:, 0] + h[:, 3])
     c, s = np.cos(yaw), np.sin(yaw)
-    return np.column_stack([cb[:, 0] - (c * ca[:, 0] - s * ca[:, 1]), cb[:, 1] - (s * ca[:, 0] + c * ca[:, 1]), yaw])
+    out = np.empty((n, 3))
+    out[:, 0] = mean[:, 2] - (c * mean[:, 0] - s * mean[:, 1])
+    out[:, 1] = mean[:, 3] - (s * mean[:, 0] + c * mean[:, 1])
+    out[:, 2] = yaw
+    return out
+
+
+_COLUMNS = np.arange(4)
+_H_A, _H_B = np.array([0, 0, 1, 1]), np.array([2, 3, 2, 3])     # the products da_i * db_j of h
+_TURN = np.array([-1.0, 1.0])                                   # (x, y) -> (-y, x) after a swap
 
 
 def _inverse_all(p: np.ndarray) -> np.ndarray:
     """`_inverse` of each pose of (P, 3)."""
     c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
-    return np.column_stack([-(c * p[:, 0] + s * p[:, 1]), s * p[:, 0] - c * p[:, 1], -p[:, 2]])
+    out = np.empty_like(p)
+    out[:, 0] = -(c * p[:, 0] + s * p[:, 1])
+    out[:, 1] = s * p[:, 0] - c * p[:, 1]
+    out[:, 2] = -p[:, 2]
+    return out
+
+
+def _se2_matrices(p: np.ndarray) -> np.ndarray:
+    """`_se2_matrix` of each pose of (P, 3): (P, 4, 4)."""
+    c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+    T = np.zeros((len(p), 4, 4))
+    T[:, 0, 0], T[:, 0, 1], T[:, 1, 0], T[:, 1, 1] = c, -s, s, c
+    T[:, :2, 3] = p[:, :2]
+    T[:, 2, 2] = T[:, 3, 3] = 1.0
+    return T
 
 
 def _inverse(p: np.ndarray) -> np.ndarray:
