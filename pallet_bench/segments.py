@@ -6,6 +6,7 @@ order of points along each cluster and segment.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,14 +22,29 @@ def breakpoints(xy: np.ndarray, angle_increment: float, jump_min: float = 0.05,
     the allowed gap grows with range, so a distant wall is not cut into pieces).
 
     Returns half-open beam-index ranges ``[(start, stop), ...]``, each a cluster."""
-    n = xy.shape[0]
-    if n == 0:
-        return []
+    starts, stops = _cluster_bounds(xy, angle_increment, jump_min, jump_ratio)
+    return list(zip(starts.tolist(), stops.tolist()))
+
+
+def breakpoint_array(xy: np.ndarray, angle_increment: float, jump_min: float = 0.05,
+                     jump_ratio: float = 3.0) -> np.ndarray:
+    """`breakpoints` as a (K, 2) integer array of [start, stop) rows (what
+    `summarize_clusters` takes without converting a list)."""
+    return np.stack(_cluster_bounds(xy, angle_increment, jump_min, jump_ratio), axis=1)
+
+
+def _cluster_bounds(xy: np.ndarray, angle_increment: float, jump_min: float,
+                    jump_ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """`breakpoints`' cluster starts and stops, as two index arrays."""
+    none = np.zeros(0, np.intp)
+    if xy.shape[0] == 0:
+        return none, none
     valid = np.isfinite(xy[:, 0])
     if not valid.any():
-        return []
+        return none, none
     r = np.hypot(xy[:, 0], xy[:, 1])
-    step = np.hypot(np.diff(xy[:, 0]), np.diff(xy[:, 1]))
+    step = xy[1:] - xy[:-1]
+    step = np.hypot(step[:, 0], step[:, 1])
     allowed = np.maximum(jump_min, jump_ratio * np.fmin(r[:-1], r[1:]) * angle_increment)
     joined = valid[:-1] & valid[1:] & (step <= allowed)   # NaN steps compare False
     # cluster starts: a valid beam whose link to the previous beam is broken
@@ -36,9 +52,7 @@ def breakpoints(xy: np.ndarray, angle_increment: float, jump_min: float = 0.05,
     start[1:] &= ~joined
     stop = valid.copy()
     stop[:-1] &= ~joined
-    starts = np.flatnonzero(start)
-    stops = np.flatnonzero(stop) + 1
-    return list(zip(starts.tolist(), stops.tolist()))
+    return np.flatnonzero(start), np.flatnonzero(stop) + 1
 
 
 @dataclass(frozen=True)
@@ -155,39 +169,40 @@ class Clusters:
         return int(self.start.size)
 
 
-def summarize_clusters(xy: np.ndarray, ranges: list[tuple[int, int]]) -> Clusters:
-    """Vectorised summaries of `breakpoints` clusters (every point of a cluster is valid)."""
-    if not ranges:
+def summarize_clusters(xy: np.ndarray, ranges: list[tuple[int, int]] | np.ndarray) -> Clusters:
+    """Vectorised summaries of `breakpoints` clusters (every point of a cluster is valid),
+    given as its list or as `breakpoint_array`'s (K, 2) array."""
+    if len(ranges) == 0:
         z2 = np.zeros((0, 2))
         zi = np.zeros(0, int)
         return Clusters(zi, zi, zi, z2, z2, z2, z2)
     se = np.asarray(ranges)
     start, stop = se[:, 0], se[:, 1]
-    filled = np.nan_to_num(xy)
-    csum = np.vstack([np.zeros((1, 2)), np.cumsum(filled, axis=0)])
+    # no-return points (outside every cluster) count 0 in the running sums
+    filled = np.where(np.isfinite(xy), xy, 0.0)
+    csum = np.zeros((len(xy) + 1, 2))
+    np.cumsum(filled, axis=0, out=csum[1:])
     count = stop - start
     centroid = (csum[stop] - csum[start]) / count[:, None]
     r = np.hypot(xy[:, 0], xy[:, 1])
     r[~np.isfinite(r)] = np.inf
     # argmin per cluster, vectorised: the minimum range of each [start, stop) ...
-    bounds = np.stack([start, stop], axis=1).ravel()
-    if bounds[-1] == len(r):
-        bounds = bounds[:-1]
-    rmin = np.minimum.reduceat(r, bounds)[::2]
-    # ... and the first beam of the cluster that attains it
-    member = np.repeat(np.arange(len(start)), count)
-    beam = _ranges_concat(start, stop)
-    at_min = r[beam] == rmin[member]
-    first = np.flatnonzero(at_min)
-    nearest_idx = beam[first[np.searchsorted(member[first], np.arange(len(start)))]]
+    bounds = se.ravel()              # start0, stop0, start1, ...: clusters and the gaps between
+    rmin = np.minimum.reduceat(r, bounds[:-1] if bounds[-1] == len(r) else bounds)[::2]
+    # ... and the first beam of the cluster that attains it: every beam from the first
+    # cluster's start to the last one's stop gets its cluster's minimum (NaN in the gaps)
+    level = np.full(2 * len(start) - 1, np.nan)
+    level[::2] = rmin
+    at_min = start[0] + np.flatnonzero(r[start[0]:stop[-1]] == np.repeat(level, bounds[1:] - bounds[:-1]))
+    nearest_idx = at_min[np.searchsorted(at_min, start)]
     return Clusters(start, stop, count, centroid, xy[start], xy[stop - 1], xy[nearest_idx])
 
 
 def _ranges_concat(start: np.ndarray, stop: np.ndarray) -> np.ndarray:
     """np.concatenate([np.arange(a, b) for a, b in zip(start, stop)]) without the loop."""
     count = stop - start
-    offsets = np.repeat(start - np.concatenate([[0], np.cumsum(count)[:-1]]), count)
-    return np.arange(count.sum()) + offsets
+    end = np.cumsum(count)                   # where each range ends in the output
+    return np.arange(end[-1] if len(end) else 0) + np.repeat(start - (end - count), count)
 
 
 @dataclass(frozen=True)
@@ -213,25 +228,30 @@ def face_beams(beams, c: np.ndarray, d: np.ndarray, half_width: float, samples: 
     """Sample at most `samples` beams, evenly, over each face's span (centre `c` (P, 2),
     unit direction `d` (P, 2), +-`half_width` along it): statistics need no more. `beams`
     has `ranges`, `cos`, `sin` (N,), `angle_min`, `inc`, `n`. Vectorised over faces."""
-    P = len(c)
-    n = np.stack([-d[:, 1], d[:, 0]], axis=1)
-    cn = (n * c).sum(axis=1)
-    n[cn > 0] *= -1                                     # the normal points towards the sensor
+    # per-face columns as (P, 1) views: numpy's per-call cost, not the arithmetic, is what
+    # counts for a few dozen faces, so every product below is one broadcast call
+    dx, dy, cx, cy = d[:, :1], d[:, 1:], c[:, :1], c[:, 1:]
+    cn = dx * cy - dy * cx                              # (n . c) for n = (-dy, dx)
+    flip = np.where(cn > 0, -1.0, 1.0)                  # the normal points towards the sensor
+    n = np.concatenate([-dy * flip, dx * flip], axis=1)
     cn = -np.abs(cn)
-    cd = (d * c).sum(axis=1)
-    ends = np.concatenate([c - half_width * d, c + half_width * d])     # (2P, 2)
-    ia = ((np.arctan2(ends[:, 1], ends[:, 0]) - beams.angle_min) / beams.inc).reshape(2, P)
-    i0, i1 = np.floor(ia.min(axis=0)).astype(int), np.ceil(ia.max(axis=0)).astype(int)
-    possible = (cn < -0.05) & (i1 - i0 < beams.n // 2) & (i1 >= 0) & (i0 < beams.n)
-    i0, i1 = np.clip(i0, 0, beams.n - 1), np.clip(i1, 0, beams.n - 1)
-    span = i1 - i0
+    cd = dx * cx + dy * cy
+    ends = c + np.array([[[-half_width]], [[half_width]]]) * d     # (2, P, 2): both ends
+    ia = (np.arctan2(ends[..., 1], ends[..., 0]) - beams.angle_min) / beams.inc
+    i0 = np.floor(np.minimum(ia[0], ia[1])).astype(int)
+    i1 = np.ceil(np.maximum(ia[0], ia[1])).astype(int)
+    possible = (cn[:, 0] < -0.05) & (i1 - i0 < beams.n // 2) & (i1 >= 0) & (i0 < beams.n)
+    # (np.minimum/np.maximum: np.clip's Python layers cost more than the arithmetic here)
+    i0 = np.minimum(np.maximum(i0, 0), beams.n - 1)
+    span = np.minimum(np.maximum(i1, 0), beams.n - 1) - i0
     S = int(min(samples, span.max(initial=0) + 1))
     idx = i0[:, None] + (np.arange(S) * (span[:, None] / max(S - 1, 1))).astype(int)
     cos, sin = beams.cos[idx], beams.sin[idx]
     denom = cos * n[:, :1] + sin * n[:, 1:]
-    r_line = cn[:, None] / denom
-    t = r_line * (cos * d[:, :1] + sin * d[:, 1:]) - cd[:, None]
+    r_line = cn / denom
+    t = r_line * (cos * dx + sin * dy) - cd
     dr = beams.ranges[idx] - r_line
+    cn = cn[:, 0]
     return FaceBeams(n, cn, possible, idx, denom, r_line, t, dr)
 
 
@@ -247,22 +267,25 @@ def block_pair_proposals(anchors: np.ndarray, centres: np.ndarray, spacing_tol: 
     none = np.zeros((0, 2)), np.zeros((0, 2))
     if len(anchors) < 2:
         return none
-    i, j = np.triu_indices(len(anchors), 1)
-    diff = anchors[j] - anchors[i]
+    reach = centres[-1] - centres[0] + spacing_tol       # close enough to be any two blocks
+    # all pairs i < j at once, (K, K) (cheaper than gathering np.triu_indices' pairs); a
+    # squared distance with a margin picks the few near ones, the exact test follows
+    K = len(anchors)
+    delta = anchors[None, :, :] - anchors[:, None, :]     # [i, j] = anchors[j] - anchors[i]
+    d2 = delta[:, :, 0] ** 2 + delta[:, :, 1] ** 2
+    i, j = np.nonzero((d2 < (reach * (1 + 1e-6)) ** 2) & (np.arange(K)[:, None] < np.arange(K)))
+    diff = delta[i, j]
     dist = np.hypot(diff[:, 0], diff[:, 1])
-    near = dist < centres[-1] - centres[0] + spacing_tol   # close enough to be any two blocks
+    near = dist < reach
     i, j, diff, dist = i[near], j[near], diff[near], dist[near]
-    cs, ds = [], []
-    for a in range(len(centres)):
-        for b in range(a + 1, len(centres)):
-            m = np.abs(dist - (centres[b] - centres[a])) < spacing_tol
-            if m.any():
-                u = diff[m] / dist[m, None]
-                cs.append(0.5 * ((anchors[i[m]] - centres[a] * u) + (anchors[j[m]] - centres[b] * u)))
-                ds.append(u)
-    if not cs:
+    # every pair of blocks a < b at once (rows in the order a, then b), not a loop over them
+    B = len(centres)
+    a, b = np.array([(a, b) for a in range(B) for b in range(a + 1, B)], dtype=int).reshape(-1, 2).T
+    pair, k = np.nonzero(np.abs(dist[None, :] - (centres[b] - centres[a])[:, None]) < spacing_tol)
+    if len(k) == 0:
         return none
-    c, d = np.concatenate(cs), np.concatenate(ds)
+    d = diff[k] / dist[k, None]
+    c = 0.5 * ((anchors[i[k]] - centres[a[pair], None] * d) + (anchors[j[k]] - centres[b[pair], None] * d))
     # pairs of clusters roughly along one ray make faces seen too obliquely to report
     cos_view = np.abs(c[:, 0] * d[:, 1] - c[:, 1] * d[:, 0]) / np.hypot(c[:, 0], c[:, 1])
     keep = cos_view >= np.cos(np.radians(max_view_deg))
@@ -312,20 +335,21 @@ def blocks_ahead(points: np.ndarray, c: np.ndarray, d: np.ndarray, block_centres
     has the next row of blocks one block spacing (0.53 m along the 1200 side) in front."""
     if len(c) == 0 or len(points) == 0:
         return np.zeros(len(c), int)
-    n = np.stack([-d[:, 1], d[:, 0]], axis=1)
+    n = d[:, ::-1] * np.array([-1.0, 1.0])                          # (-dy, dx)
     n = np.where(((n * c).sum(axis=1) > 0)[:, None], -n, n)        # towards the sensor
     probes = c[:, None, :] + block_centres[None, :, None] * d[:, None, :] + spacing * n[:, None, :]
-    # each probe is compared only with the points in its strip of x +- radius
-    order = np.argsort(points[:, 0], kind="stable")
-    px = points[order]
-    q = probes.reshape(-1, 2)
-    lo = np.searchsorted(px[:, 0], q[:, 0] - radius)
-    hi = np.searchsorted(px[:, 0], q[:, 0] + radius, side="right")
+    # each probe is compared only with the points in its strip of x +- radius (any point
+    # will do, so the sort need not be stable)
+    order = np.argsort(points[:, 0])
+    px, py = points[order, 0], points[order, 1]
+    qx, qy = probes[..., 0].ravel(), probes[..., 1].ravel()
+    lo = np.searchsorted(px, qx - radius)
+    hi = np.searchsorted(px, qx + radius, side="right")
     idx = _ranges_concat(lo, hi)
-    owner = np.repeat(np.arange(len(q)), hi - lo)
-    close = ((px[idx] - q[owner]) ** 2).sum(axis=1) < radius * radius
-    hit = np.zeros(len(q), bool)
-    hit[owner[close]] = True
+    owner = np.repeat(np.arange(len(qx)), hi - lo)
+    dx, dy = px[idx] - qx[owner], py[idx] - qy[owner]
+    hit = np.zeros(len(qx), bool)
+    hit[owner[dx * dx + dy * dy < radius * radius]] = True
     return hit.reshape(probes.shape[:2]).sum(axis=1)
 
 
@@ -335,6 +359,14 @@ def inner_row_cost(points: np.ndarray, c: np.ndarray, d: np.ndarray, model: Face
     blocks beyond the first with a return one row of blocks (`model.row_spacing`) in front
     of them (`blocks_ahead`). One stray return is clutter; 0 for a pallet's front face, 1 for
     an inner row of a pallet seen whole (e.g. of one that shows the sensor its other side)."""
-    centres = model.block_intervals().mean(axis=1)
+    centres = _block_centres(model)
     n = blocks_ahead(points, c, d, centres, model.row_spacing, radius)
     return np.maximum(n - 1, 0) / (len(centres) - 1)
+
+
+@functools.lru_cache(maxsize=16)
+def _block_centres(model: FaceModel) -> np.ndarray:
+    """The block centres along a face model (read-only: shared between calls)."""
+    centres = model.block_intervals().mean(axis=1)
+    centres.flags.writeable = False
+    return centres

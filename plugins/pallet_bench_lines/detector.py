@@ -34,7 +34,7 @@ from pallet_bench.pallet import (
 from pallet_bench.scan import Scan
 from pallet_bench.segments import (
     block_pair_proposals,
-    breakpoints,
+    breakpoint_array,
     face_beams,
     face_regions,
     inner_row_cost,
@@ -151,12 +151,12 @@ class LinesDetector:
         # proposals of one face converge under refinement: refine only the best of them,
         # at least 10 cm apart
         co = c[order]
-        apart = (((co[:, None, :] - co[None, :, :]) ** 2).sum(axis=2) >= 0.01).tolist()
+        x, y = co[:, 0].tolist(), co[:, 1].tolist()      # a few dozen: Python floats beat numpy calls
         picked: list[int] = []
         for k in range(len(order)):
             if len(picked) == cfg.max_refine:
                 break
-            if all(apart[k][j] for j in picked):
+            if all((x[k] - x[j]) * (x[k] - x[j]) + (y[k] - y[j]) * (y[k] - y[j]) >= 0.01 for j in picked):
                 picked.append(k)
         if not picked:
             return none, none, np.zeros((0, len(FEATURES))), np.zeros(0, bool)
@@ -273,11 +273,11 @@ class LinesDetector:
         cfg = self.config
         if len(c) == 0:
             return np.zeros(0)
-        u = d[:, 0] + 1j * d[:, 1]
-        beam, _ = _window(beams, c[:, 0] + 1j * c[:, 1], u, model.width / 2 + 0.05, 4 * cfg.samples)
+        cz, u = c[:, 0] + 1j * c[:, 1], d[:, 0] + 1j * d[:, 1]
+        beam, _ = _window(beams, cz, u, model.width / 2 + 0.05, 4 * cfg.samples)
         # the beams' points in face coordinates: real = along the face, imag = off the line
         # (positive on the side of u's left normal; the sensor's side is the sign of -c . n)
-        w = (beams.z[beam] - (c[:, 0] + 1j * c[:, 1])[:, None]) * np.conj(u)[:, None]
+        w = (beams.z[beam] - cz[:, None]) * np.conj(u)[:, None]
         side = np.sign(c[:, 0] * d[:, 1] - c[:, 1] * d[:, 0])[:, None]    # +1: sensor on the left
         dist = w.imag * side                                # > 0: in front of the line
         on = np.abs(dist) < cfg.line_tol                     # NaN (no return): False
@@ -286,7 +286,7 @@ class LinesDetector:
         width, clean = block_widths(w.real, on, behind, iv, 0.5 * model.opening - 0.02)
         err = width[None] - _profiles(model, cfg.alike_block)[:, None, :]          # (2, K, B)
         err = np.where(err < 0, np.where(clean, -err, 0.0), err)   # narrow counts only when clean
-        miss = np.nansum(np.maximum(err - cfg.width_tol, 0.0), axis=2)
+        miss = np.fmax(err - cfg.width_tol, 0.0).sum(axis=2)   # fmax: NaN (a block not measured) costs 0
         return miss.min(axis=0) / 0.01
 
     # -- refinement: robust line through the block returns, centre from the block edges ------
@@ -304,76 +304,83 @@ class LinesDetector:
         z = beams.z[beam]                                                    # (K, W)
         w = (z - cz[:, None]) * np.conj(u)[:, None]         # face coordinates (along, off the line)
         on = (np.abs(w.imag) < cfg.line_tol) & valid[:, None]
-        iv = _intervals(model)
         near = on & (np.searchsorted(_near_edges(model), w.real) % 2 == 1)    # within 3 cm of a block
         valid &= near.sum(axis=1) >= 3
         pts = np.where(near, z, 0.0)
         wt = near.astype(float)
-        for _ in range(3):
+        for step in range(3):
             p0 = (pts * wt).sum(axis=1) / np.maximum(wt.sum(axis=1), 1e-9)
             q = pts - p0[:, None]            # off the blocks: weight 0, and masked below
-            u2 = np.exp(0.5j * np.angle((wt * q * q).sum(axis=1)))
-            resid = np.abs((q * np.conj(u2)[:, None]).imag)
-            wt = near * np.minimum(1.0, 0.01 / np.maximum(resid, 1e-9))    # Huber, 1 cm
+            s = (wt * q * q).sum(axis=1)
+            u2 = np.exp(0.5j * np.arctan2(s.imag, s.real))      # (np.angle, without its Python layer)
+            if step < 2:                     # (the last round's weights would go unused)
+                resid = np.abs((q * np.conj(u2)[:, None]).imag)
+                wt = near * np.minimum(1.0, 0.01 / np.maximum(resid, 1e-9))    # Huber, 1 cm
         u2 = np.where((u2 * np.conj(u)).real < 0, -u2, u2)
         c2 = p0 + ((cz - p0) * np.conj(u2)).real * u2       # old centre on the new line
         # each block's extent along the refitted line, from the returns on it
         tp = np.where(on, ((z - c2[:, None]) * np.conj(u2)[:, None]).real, np.nan)[:, None, :]
-        reach = 0.5 * model.opening - 0.02           # stay inside the neighbouring openings
-        sel = (tp >= iv[None, :, :1] - reach) & (tp <= iv[None, :, 1:] + reach)  # (K, B, W)
+        lo_reach, hi_reach, centres, wb = _block_bounds(model)
+        sel = (tp >= lo_reach) & (tp <= hi_reach)          # (K, B, W)
         lo = np.where(sel, tp, np.inf).min(axis=2)
         hi = np.where(sel, tp, -np.inf).max(axis=2)
-        bsel = np.where(sel, beam[:, None, :], -1)
-        first = np.where(sel, beam[:, None, :], beams.n).min(axis=2)
-        wb = iv[:, 1] - iv[:, 0]
         # an edge that meets the field of view, runs into another surface, or is hidden
         # does not tell where the block ends
+        at_fov_edge = (beam == 0) | (beam == beams.n - 1)
         clean = ((sel.sum(axis=2) >= 2) & (hi - lo <= wb + 0.03) & (hi - lo >= 0.6 * wb)
-                 & (first > 0) & (bsel.max(axis=2) < beams.n - 1))
-        shift = np.where(clean, 0.5 * (lo + hi) - iv.mean(axis=1), 0.0).sum(axis=1) / np.maximum(clean.sum(axis=1), 1)
+                 & ~(sel & at_fov_edge[:, None, :]).any(axis=2))
+        shift = np.where(clean, 0.5 * (lo + hi) - centres, 0.0).sum(axis=1) / np.maximum(clean.sum(axis=1), 1)
         c2 = c2 + shift * u2
         valid &= np.isfinite(c2)
-        return np.stack([c2.real, c2.imag], axis=1), np.stack([u2.real, u2.imag], axis=1), valid
+        # complex (K,) as (K, 2) rows x, y: the same numbers, without two stacks
+        return c2.view(np.float64).reshape(-1, 2), u2.view(np.float64).reshape(-1, 2), valid
 
     # -- overlap suppression ---------------------------------------------------------------
     def _suppress(self, score: np.ndarray, c: np.ndarray, d: np.ndarray) -> list[Detection]:
         """One detection per face (scores (N,), centres (N, 2), directions (N, 2)): inner block
         rows are merged into the face in front of them, then overlapping faces keep the best
-        score. The pairwise geometry is computed once; the loops only read it."""
+        score. N is a handful (at most `max_refine` per face model): plain Python floats,
+        pairs judged only when the loops ask, cost less than numpy's calls on N x N arrays."""
         N = len(score)
         if N == 0:
             return []
-        score = score.copy()
-        n = np.stack([-d[:, 1], d[:, 0]], axis=1)
-        n[(n * c).sum(axis=1) > 0] *= -1                    # towards the sensor
-        delta = c[None, :, :] - c[:, None, :]               # [i, j] = c[j] - c[i]
-        depth = -(delta * n[:, None, :]).sum(axis=2)
-        lateral = np.abs((delta * d[:, None, :]).sum(axis=2))
-        parallel = np.abs(d[None, :, 0] * d[:, None, 1] - d[None, :, 1] * d[:, None, 0]) < np.sin(np.radians(10))
-        behind = parallel & (depth > 0.35) & (depth < 1.25) & (lateral < 0.2)
-        np.fill_diagonal(behind, False)
-        alive = np.ones(N, bool)
+        score = score.tolist()
+        cx, cy, dx, dy = c[:, 0].tolist(), c[:, 1].tolist(), d[:, 0].tolist(), d[:, 1].tolist()
+        # the face normal (-dy, dx), turned towards the sensor
+        flip = [-dy[i] * cx[i] + dx[i] * cy[i] > 0 for i in range(N)]
+        nx = [dy[i] if flip[i] else -dy[i] for i in range(N)]
+        ny = [-dx[i] if flip[i] else dx[i] for i in range(N)]
+
+        def behind(i: int, j: int) -> bool:
+            """Face j is a row of blocks behind face i: parallel, 0.35-1.25 m deeper, in line."""
+            ex, ey = cx[j] - cx[i], cy[j] - cy[i]
+            depth = -(ex * nx[i] + ey * ny[i])
+            return (abs(dx[j] * dy[i] - dy[j] * dx[i]) < SIN_10_DEG and 0.35 < depth < 1.25
+                    and abs(ex * dx[i] + ey * dy[i]) < 0.2)
+
+        alive = [True] * N
         # Seen obliquely, the middle and back rows show the same block pattern as the face, a
         # row depth (0.53 m, 1.06 m) further from the sensor: they are the same pallet.
-        if behind.any():
-            for i in np.argsort(np.hypot(c[:, 0], c[:, 1]), kind="stable"):
-                if alive[i]:
-                    inner = alive & behind[i]
-                    if inner.any():
-                        score[i] = max(score[i], score[inner].max())
-                        alive[inner] = False
-        far = (delta ** 2).sum(axis=2) >= self.config.nms_radius ** 2
+        for i in np.argsort(np.hypot(c[:, 0], c[:, 1]), kind="stable").tolist():
+            if alive[i]:
+                inner = [j for j in range(N) if j != i and alive[j] and behind(i, j)]
+                if inner:
+                    score[i] = max(score[i], max(score[j] for j in inner))
+                    for j in inner:
+                        alive[j] = False
+        far2 = self.config.nms_radius ** 2
         kept: list[int] = []
-        for i in np.argsort(-score, kind="stable").tolist():
-            if alive[i] and far[i, kept].all():
+        for i in sorted(range(N), key=lambda i: -score[i]):      # stable: ties keep their order
+            if alive[i] and all((cx[k] - cx[i]) * (cx[k] - cx[i]) + (cy[k] - cy[i]) * (cy[k] - cy[i]) >= far2
+                                for k in kept):
                 kept.append(i)
-        yaw = np.arctan2(n[:, 1], n[:, 0])
-        return [Detection(score=float(score[i]), x=float(c[i, 0]), y=float(c[i, 1]), yaw=float(yaw[i]))
-                for i in kept]
+        yaw = np.arctan2(ny, nx).tolist()
+        return [Detection(score=score[i], x=cx[i], y=cy[i], yaw=yaw[i]) for i in kept]
 
 
 WIDTHS = FEATURES.index("widths")
 AHEAD = FEATURES.index("ahead")
+SIN_10_DEG = float(np.sin(np.radians(10)))   # faces within 10 deg count as parallel
 
 
 def block_widths(t: np.ndarray, on: np.ndarray, behind: np.ndarray, intervals: np.ndarray,
@@ -411,19 +418,20 @@ _INTERVALS: dict = {}
 _NEAR_EDGES: dict = {}
 _SUMS: dict = {}
 _PROFILES: dict = {}
+_BLOCK_BOUNDS: dict = {}
 
 
 def _window(beams: "_Beams", cz: np.ndarray, u: np.ndarray, half: float, most: int):
     """Beam indices (K, W) spread evenly over each of K faces (complex centres `cz`, unit
     directions `u`, +-`half` along them), at most `most` per face, and whether each face
     spans a usable window (K,)."""
-    K = len(cz)
-    ends = np.concatenate([cz - half * u, cz + half * u])
-    ia = ((np.angle(ends) - beams.angle_min) / beams.inc).reshape(2, K)
-    i0 = np.minimum(np.maximum(np.floor(ia.min(axis=0)).astype(int), 0), beams.n - 1)
-    i1 = np.minimum(np.maximum(np.ceil(ia.max(axis=0)).astype(int), 0), beams.n - 1)
-    valid = (i1 - i0 >= 2) & (i1 - i0 <= beams.n // 2)
-    span = np.where(valid, i1 - i0, 0)
+    ends = cz + np.array([[-half], [half]]) * u          # (2, K): both ends of each face
+    ia = (np.arctan2(ends.imag, ends.real) - beams.angle_min) / beams.inc
+    i0 = np.minimum(np.maximum(np.floor(np.minimum(ia[0], ia[1])).astype(int), 0), beams.n - 1)
+    i1 = np.minimum(np.maximum(np.ceil(np.maximum(ia[0], ia[1])).astype(int), 0), beams.n - 1)
+    span = i1 - i0
+    valid = (span >= 2) & (span <= beams.n // 2)
+    span = np.where(valid, span, 0)
     W = int(min(most, span.max(initial=0) + 1))
     return i0[:, None] + (np.arange(W) * (span[:, None] / max(W - 1, 1))).astype(int), valid
 
@@ -461,6 +469,17 @@ def _near_edges(model: FaceModel) -> np.ndarray:
         iv = _intervals(model)
         _NEAR_EDGES[model] = np.stack([iv[:, 0] - 0.03, iv[:, 1] + 0.03], axis=1).ravel()
     return _NEAR_EDGES[model]
+
+
+def _block_bounds(model: FaceModel):
+    """`_refine`'s per-model constants: the blocks' extents widened to stay inside the
+    neighbouring openings, as (1, B, 1) lower and upper bounds, the block centres and
+    widths (B,)."""
+    if model not in _BLOCK_BOUNDS:
+        iv = _intervals(model)
+        reach = 0.5 * model.opening - 0.02           # stay inside the neighbouring openings
+        _BLOCK_BOUNDS[model] = (iv[None, :, :1] - reach, iv[None, :, 1:] + reach, iv.mean(axis=1), iv[:, 1] - iv[:, 0])
+    return _BLOCK_BOUNDS[model]
 
 
 def _profiles(model: FaceModel, alike: float) -> np.ndarray:
@@ -512,5 +531,5 @@ class _Beams:
         self.z = self.xy[:, 0] + 1j * self.xy[:, 1]     # the points as complex numbers x + iy
 
     def cluster(self, jump_min: float, jump_ratio: float) -> "_Beams":
-        self.clusters = summarize_clusters(self.xy, breakpoints(self.xy, self.inc, jump_min, jump_ratio))
+        self.clusters = summarize_clusters(self.xy, breakpoint_array(self.xy, self.inc, jump_min, jump_ratio))
         return self
