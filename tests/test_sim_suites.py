@@ -19,10 +19,12 @@ def _sha(folder):
 
 
 def test_builtin_suites_parse():
-    assert {"smoke", "standard", "hard"} <= set(suite_names())
+    assert {"smoke", "standard", "hard", "office"} <= set(suite_names())
     for name in suite_names():
         suite = load_suite(name)
-        assert suite.groups and suite.sensor.beams == 761
+        assert suite.groups and suite.sensor.beams == (541 if name == "office" else 761)
+    office = load_suite("office")   # real negatives of another scanner: no pallet anywhere
+    assert all(g.pallets == (0.0, 0.0) for g in office.groups) and office.sensor.fov_deg == 270.0
     std = load_suite("standard")
     assert len(std.sequence_names()) >= 30
     assert any(g.pallets == (0.0, 0.0) for g in std.groups)          # negatives
