@@ -19,6 +19,8 @@ Steps per scan (docs/detectors.md):
 """
 from __future__ import annotations
 
+import itertools
+import math
 import os
 from dataclasses import dataclass
 
@@ -191,7 +193,14 @@ class ICPDetector:
         reach = 0.5 * FACE_800.opening - 0.03             # centring: stay inside the neighbouring openings
         self._reach_lo, self._reach_hi = iv[:, :1] - reach, iv[:, 1:] + reach       # (B, 1)
         self._span_hi, self._span_lo = (iv[:, 1] - iv[:, 0]) + 0.03, 0.4 * (iv[:, 1] - iv[:, 0])
-        self._edges, self._codes = face_regions(self._face, self.config.edge_margin, BEYOND)
+        self._edges, codes = face_regions(self._face, cfg.edge_margin, BEYOND)
+        # the beam check's (region, state) cells: 3 states per region, B + 3 regions per face
+        self._cells = 3 * (len(iv) + 3)
+        self._codes3 = 3 * codes
+        self._check_half = FACE_800.width / 2 + BEYOND
+        self._width_half = FACE_800.width / 2 + cfg.width_reach
+        # a block seen obliquely shows its front and one side: up to the block's diagonal
+        self._longest = np.hypot((iv[:, 1] - iv[:, 0]).max(), BLOCK_DEPTH) + cfg.block_slack
         self._trig: dict = {}          # the rays of the last scanner geometry seen (not scan state)
 
     def detect(self, scan: Scan) -> list[Detection]:
@@ -212,22 +221,22 @@ class ICPDetector:
         if len(c) == 0:
             return None
         pre = self._residual(beams, c, d, *self._check(beams, c, d))
-        order = np.argsort(pre, kind="stable")
+        order = pre.argsort(kind="stable")
         order = order[pre[order] <= cfg.pre_max]
         if cfg.w_ahead and len(order):   # an inner row of a pallet should not take a face's ICP slot
             pre[order] += cfg.w_ahead * self._ahead_cost(beams, c[order], d[order])
-            order = order[np.argsort(pre[order], kind="stable")]
-        # the greedy pick in plain Python over the proposals' distance table: a few
-        # dozen candidates, where a numpy call per candidate would cost more than the ICP
-        cand = c[order]
-        dist = np.hypot(cand[:, None, 0] - cand[None, :, 0], cand[:, None, 1] - cand[None, :, 1]).tolist()
+            order = order[pre[order].argsort(kind="stable")]
+        # the greedy pick in plain Python over a few dozen candidates, with each picked
+        # one's distances to all (a numpy call per candidate would cost more than the ICP)
+        cx, cy = c[order, 0], c[order, 1]
         score_of = pre[order].tolist()
         took: list[int] = []
+        dist: list[list[float]] = []                        # per picked one, to every candidate
         for k in range(len(order)):
             if len(took) == cfg.icp_candidates:
                 break
             if took:
-                gap = min(dist[k][j] for j in took)
+                gap = min(row[k] for row in dist)
                 # proposals of one face (block pairs 0-1, 1-2, 0-2) converge under ICP: keep
                 # one; a much worse proposal near a picked one is the same pallet taken one
                 # block off or at an inner row: not worth an ICP (PDT #train: none scored a hit)
@@ -235,6 +244,8 @@ class ICPDetector:
                                   and gap < cfg.same_radius):
                     continue
             took.append(k)
+            if len(took) < cfg.icp_candidates:
+                dist.append(np.hypot(cx - cx[k], cy - cy[k]).tolist())
         picked = order[took].tolist()
         if not picked:
             return None
@@ -253,17 +264,14 @@ class ICPDetector:
     # -- proposals: pairs of block-sized clusters spaced like two blocks of the face ----------
     def _proposals(self, beams: _Beams):
         cfg = self.config
-        iv = self._face
-        centres = iv.mean(axis=1)
+        centres = self._centres
         ranges = breakpoints(beams.xy, beams.inc, cfg.jump_min, cfg.jump_ratio)
         if not ranges:
             return block_pair_proposals(np.zeros((0, 2)), centres, cfg.spacing_tol, cfg.max_view_deg)
-        se = np.array(ranges)
-        start, stop = se[:, 0], se[:, 1]
+        se = np.fromiter(itertools.chain.from_iterable(ranges), np.intp, 2 * len(ranges))   # (np.array: 2x slower)
+        start, stop = se[0::2], se[1::2]
         ext = np.hypot(*(beams.xy[stop - 1] - beams.xy[start]).T)
-        # a block seen obliquely shows its front and one side: up to the block's diagonal
-        longest = np.hypot((iv[:, 1] - iv[:, 0]).max(), BLOCK_DEPTH) + cfg.block_slack
-        keep = (ext >= cfg.block_min) & (ext <= longest) & (stop - start >= 2)
+        keep = (ext >= cfg.block_min) & (ext <= self._longest) & (stop - start >= 2)
         # the point nearest the sensor is on the face line whether a block is seen square on
         # or obliquely (the centroid is not: the block's side pulls it back); found only for
         # the block-sized clusters, as `segments.Clusters.nearest` (the first beam at the
@@ -274,7 +282,7 @@ class ICPDetector:
         idx = np.minimum(start[:, None] + np.arange((stop - start).max()), beams.n - 1)
         # ranges recomputed from the points, as `Clusters.nearest` does: PDT's 1 cm ranges tie
         # often, and the tie must break on the same beam
-        r = np.where(idx < stop[:, None], np.hypot(beams.xy[idx, 0], beams.xy[idx, 1]), np.inf)
+        r = np.where(idx < stop[:, None], np.hypot(beams.xy[:, 0], beams.xy[:, 1])[idx], np.inf)
         nearest = beams.xy[idx[np.arange(len(start)), np.argmin(r, axis=1)]]
         return block_pair_proposals(nearest, centres, cfg.spacing_tol, cfg.max_view_deg)
 
@@ -290,8 +298,11 @@ class ICPDetector:
         mid = (np.arctan2(c[:, 1], c[:, 0]) - beams.angle_min) / beams.inc
         lo = np.maximum(np.floor(mid - half / beams.inc), 0).astype(int)
         hi = np.minimum(np.ceil(mid + half / beams.inc) + 1, beams.n).astype(int)
+        windows = list(zip(lo.tolist(), hi.tolist()))
+        if (0, beams.n) in windows:                         # often, near a pallet: every return
+            return beams.pts
         use = np.zeros(beams.n, bool)
-        for a, b in zip(lo.tolist(), hi.tolist()):
+        for a, b in windows:
             use[a:b] = True
         return beams.xy[use & np.isfinite(beams.ranges)]
 
@@ -307,11 +318,12 @@ class ICPDetector:
         body = np.empty((len(c), 3))
         body[:, :2] = c
         body[:, 2] = np.arctan2(into[:, 1], into[:, 0])
-        qx, qy = _to_body_all(pts, body)                    # (P, N) each
+        cos, sin = np.cos(body[:, 2]), np.sin(body[:, 2])
+        qx, qy = _to_body_all(pts, body, cos, sin)          # (P, N) each
         # the source: returns around the modelled rows of blocks (inner rows not modelled
         # would only pull the model)
         in_src = (qx > -cfg.footprint_margin) & (qx < self._src_depth) & (np.abs(qy) < self._src_half)
-        start = _se2_matrices(_inverse_all(body))           # open3d's initial guesses: sensor -> body
+        start = _se2_matrices(_inverse_all(body, cos, sin))  # open3d's initial guesses: sensor -> body
         xyz = np.zeros((len(pts), 3))
         xyz[:, :2] = pts
         reg = o3d.pipelines.registration
@@ -335,8 +347,8 @@ class ICPDetector:
         group = np.repeat(np.arange(len(kept)), [len(i) for i in seen])
         body = _inverse_all(_kabsch_2d_grouped(pts[np.concatenate(seen)], self._model_2d[np.concatenate(model)],
                                                group, len(kept)))
-        qx, qy = _to_body_all(pts, body)
         cos, sin = np.cos(body[:, 2]), np.sin(body[:, 2])
+        qx, qy = _to_body_all(pts, body, cos, sin)
         out_c = body[:, :2].copy()
         if cfg.centre_from_blocks:
             shift = self._centring_shift(qx, qy, in_src[kept])
@@ -392,29 +404,29 @@ class ICPDetector:
         on the face line, blocks seen, view angle (deg), possible (bool)."""
         cfg = self.config
         P = len(c)
-        fb = face_beams(beams, c, d, FACE_800.width / 2 + BEYOND, cfg.samples)
-        cn, possible, denom, t, dr = fb.cn, fb.possible, fb.denom, fb.t, fb.dr
+        fb = face_beams(beams, c, d, self._check_half, cfg.samples)
         # every judged beam falls in one cell of a (P, region, state) table: region = which
-        # block, opening or end band it crosses (0: not judged), state = it ends on the face,
-        # in front of it, or behind it / no return
-        state = np.where(np.abs(dr) < cfg.line_tol, 0, np.where(dr < 0, 1, 2))
-        region = self._codes[np.searchsorted(self._edges, t)]
-        region[(denom > -0.1) | ~possible[:, None]] = 0    # grazing rays, impossible faces: not judged
+        # block, opening or end band it crosses (0: not judged), state = 0 it goes behind the
+        # face or has no return, 1 it ends on the face (|dr| < line_tol), 2 it stops in front
+        key = self._codes3[self._edges.searchsorted(fb.t)]
+        key[(fb.denom > -0.1) | ~fb.possible[:, None]] = 0    # grazing rays, impossible faces: not judged
+        key += (fb.dr < cfg.line_tol).view(np.int8) + (fb.dr <= -cfg.line_tol).view(np.int8)   # (NaN: 0)
+        key += np.arange(0, P * self._cells, self._cells)[:, None]
+        table = np.bincount(key.ravel(), minlength=P * self._cells).reshape(P, -1, 3)
         B = len(self._face)
-        key = (np.arange(P)[:, None] * (B + 3) + region) * 3 + state
-        table = np.bincount(key.ravel(), minlength=P * (B + 3) * 3).reshape(P, B + 3, 3)
         blocks, opening, beyond = table[:, 1:B + 1], table[:, B + 1], table[:, B + 2]
-        on_b = blocks[:, :, 0]
-        vis_b = on_b + blocks[:, :, 2]                     # a block hidden by something in front is unknown
-        seen = (vis_b > 0) & (on_b >= np.maximum(1, 0.5 * vis_b))
-        n_open = opening.sum(axis=1)
-        block_miss = 1.0 - on_b.sum(axis=1) / vis_b.sum(axis=1)
-        open_miss = 1.0 - opening[:, 2] / n_open
-        front_frac = (blocks[:, :, 1].sum(axis=1) + opening[:, 1]) / (blocks.sum(axis=(1, 2)) + n_open)
-        beyond_on = beyond[:, 0] / np.maximum(beyond.sum(axis=1), 1)
-        view = np.degrees(np.arccos(np.minimum(np.maximum(-cn / np.hypot(c[:, 0], c[:, 1]), -1.0), 1.0)))
-        missing = B - seen.sum(axis=1)
-        ok = possible & (seen.sum(axis=1) >= cfg.min_blocks) & (n_open > 0) & (view <= cfg.max_view_deg)
+        behind_b, on_b, front_b = np.add.reduce(blocks, axis=1).T          # (P,) each, over the blocks
+        # a block is seen where most of its visible beams end on it (a block hidden by
+        # something in front is unknown): on >= max(1, (on + behind) / 2)
+        n_seen = np.add.reduce(blocks[:, :, 1] >= np.maximum(blocks[:, :, 0], 1), axis=1)
+        n_open = np.add.reduce(opening, axis=1)
+        block_miss = 1.0 - on_b / (on_b + behind_b)
+        open_miss = 1.0 - opening[:, 0] / n_open
+        front_frac = (front_b + opening[:, 2]) / (front_b + on_b + behind_b + n_open)
+        beyond_on = beyond[:, 1] / np.maximum(np.add.reduce(beyond, axis=1), 1)
+        view = np.degrees(np.arccos(np.minimum(np.maximum(-fb.cn / np.hypot(c[:, 0], c[:, 1]), -1.0), 1.0)))
+        missing = B - n_seen
+        ok = fb.possible & (n_seen >= cfg.min_blocks) & (n_open > 0) & (view <= cfg.max_view_deg)
         return block_miss, open_miss, front_frac, beyond_on, missing, view, ok
 
     def block_widths(self, beams: _Beams, c: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -424,7 +436,7 @@ class ICPDetector:
         it lies, not where its ray meets the line, so the side of a block seen obliquely
         does not widen it."""
         cfg = self.config
-        fb = face_beams(beams, c, d, FACE_800.width / 2 + cfg.width_reach, 512)
+        fb = face_beams(beams, c, d, self._width_half, 512)
         on = (np.abs(fb.dr) < cfg.width_tol) & (fb.denom < -0.1) & fb.possible[:, None]
         along = beams.cos[fb.idx] * d[:, :1] + beams.sin[fb.idx] * d[:, 1:]
         return block_runs(fb.t + fb.dr * along, on, self._face, cfg.width_reach)
@@ -435,7 +447,7 @@ class ICPDetector:
         PDT's pallet ~9 cm ones, the simulator EUR's 10 / 14.5 / 10 cm: the narrowest
         block tells them apart without punishing EUR's wide middle block."""
         w = self.block_widths(beams, c, d)
-        narrowest = np.where(np.isfinite(w), w, np.inf).min(axis=1)
+        narrowest = np.fmin.reduce(w, axis=1)                  # NaN: no block measured
         return np.where(np.isfinite(narrowest), np.maximum(narrowest - self.config.wide_above, 0.0), 0.0) / 0.01
 
     def _ahead_cost(self, beams: _Beams, c: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -451,20 +463,28 @@ class ICPDetector:
         return np.where(ok & np.isfinite(res), res, np.inf)
 
     def _suppress(self, score, c, d) -> list[Detection]:
-        n = np.stack([-d[:, 1], d[:, 0]], axis=1)
-        n[(n * c).sum(axis=1) > 0] *= -1                   # face normal: towards the sensor side
-        kept: list[int] = []
+        n = d[:, ::-1] * _TURN
+        n[np.add.reduce(n * c, axis=1) > 0] *= -1          # face normal: towards the sensor side
+        yaw = np.arctan2(n[:, 1], n[:, 0]).tolist()
+        order = np.argsort(-score, kind="stable").tolist()
         r2 = self.config.nms_radius ** 2
-        for i in np.argsort(-score, kind="stable"):
-            if np.isfinite(score[i]) and all(((c[i] - c[k]) ** 2).sum() >= r2 for k in kept):
-                kept.append(int(i))
-        return [Detection(score=float(score[i]), x=float(c[i, 0]), y=float(c[i, 1]),
-                          yaw=float(np.arctan2(n[i, 1], n[i, 0]))) for i in kept]
+        score, xy = score.tolist(), c.tolist()             # a few faces: plain Python
+        kept: list[int] = []
+        for i in order:
+            x, y = xy[i]
+            if math.isfinite(score[i]) and all((x - xy[k][0]) * (x - xy[k][0]) + (y - xy[k][1]) * (y - xy[k][1]) >= r2
+                                               for k in kept):
+                kept.append(i)
+        return [Detection(score=score[i], x=xy[i][0], y=xy[i][1], yaw=yaw[i]) for i in kept]
 
 
-def _to_body_all(pts: np.ndarray, body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Points (N, 2) in each of P body frames (P, 3): x and y, (P, N) each."""
-    c, s = np.cos(body[:, 2])[:, None], np.sin(body[:, 2])[:, None]
+def _to_body_all(pts: np.ndarray, body: np.ndarray, cos: np.ndarray | None = None,
+                 sin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Points (N, 2) in each of P body frames (P, 3): x and y, (P, N) each. `cos`, `sin`:
+    of the yaws, where the caller has them."""
+    if cos is None:
+        cos, sin = np.cos(body[:, 2]), np.sin(body[:, 2])
+    c, s = cos[:, None], sin[:, None]
     dx = pts[:, 0] - body[:, :1]
     dy = pts[:, 1] - body[:, 1:2]
     return c * dx + s * dy, c * dy - s * dx
@@ -504,12 +524,14 @@ _H_A, _H_B = np.array([0, 0, 1, 1]), np.array([2, 3, 2, 3])     # the products d
 _TURN = np.array([-1.0, 1.0])                                   # (x, y) -> (-y, x) after a swap
 
 
-def _inverse_all(p: np.ndarray) -> np.ndarray:
-    """`_inverse` of each pose of (P, 3)."""
-    c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+def _inverse_all(p: np.ndarray, cos: np.ndarray | None = None, sin: np.ndarray | None = None) -> np.ndarray:
+    """`_inverse` of each pose of (P, 3) (`cos`, `sin`: of the yaws, where the caller has
+    them)."""
+    if cos is None:
+        cos, sin = np.cos(p[:, 2]), np.sin(p[:, 2])
     out = np.empty_like(p)
-    out[:, 0] = -(c * p[:, 0] + s * p[:, 1])
-    out[:, 1] = s * p[:, 0] - c * p[:, 1]
+    out[:, 0] = -(cos * p[:, 0] + sin * p[:, 1])
+    out[:, 1] = sin * p[:, 0] - cos * p[:, 1]
     out[:, 2] = -p[:, 2]
     return out
 
