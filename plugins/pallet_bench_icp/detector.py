@@ -121,8 +121,9 @@ assert len(_ROWS_X) * len(_COLS_Y) == len(_RECTS), "block_distance assumes the b
 
 
 def block_distance(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Exact distance of body-frame points (x, y (K,) each) to the nearest block outline (0 inside
-    a block would be wrong for a scanner: inside points are as far as the nearest edge).
+    """Exact distance of body-frame points (x, y: (K,) each) to the nearest block outline
+    (0 inside a block would be wrong for a scanner: inside points are as far as the
+    nearest edge).
 
     Per axis, m = max(x0 - x, x - x1) is the signed distance to the nearest row (column)
     of blocks: > 0 outside it, minus the distance to its nearer edge inside. Outside every
@@ -283,7 +284,7 @@ class ICPDetector:
         # ranges recomputed from the points, as `Clusters.nearest` does: PDT's 1 cm ranges tie
         # often, and the tie must break on the same beam
         r = np.where(idx < stop[:, None], np.hypot(beams.xy[:, 0], beams.xy[:, 1])[idx], np.inf)
-        nearest = beams.xy[idx[np.arange(len(start)), np.argmin(r, axis=1)]]
+        nearest = beams.xy[idx[np.arange(len(start)), r.argmin(axis=1)]]
         return block_pair_proposals(nearest, centres, cfg.spacing_tol, cfg.max_view_deg)
 
     # -- ICP of the model against the returns in the footprint -------------------------------
