@@ -115,8 +115,8 @@ def model_outline(step: float, rows: int = 3, sides: bool = True) -> np.ndarray:
 
 _RECTS = block_rectangles()                                     # (9, 4), fixed geometry
 # the blocks are a grid: 3 rows along the 1200 side (x) times 3 columns along the face (y)
-_ROWS_X = np.unique(_RECTS[:, [0, 2]], axis=0)                  # (3, 2) x0, x1 of each row
-_COLS_Y = np.unique(_RECTS[:, [1, 3]], axis=0)                  # (3, 2) y0, y1 of each column
+_ROWS_X = np.unique(_RECTS[:, [0, 2]], axis=0).tolist()         # x0, x1 of each of the 3 rows
+_COLS_Y = np.unique(_RECTS[:, [1, 3]], axis=0).tolist()         # y0, y1 of each of the 3 columns
 assert len(_ROWS_X) * len(_COLS_Y) == len(_RECTS), "block_distance assumes the blocks form a grid"
 
 
@@ -130,13 +130,21 @@ def block_distance(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     block the nearest one is in the nearest row and the nearest column, at
     hypot(max(mx, 0), max(my, 0)); inside a block its nearest edge is min(-mx, -my) away
     (the other blocks are further: the gaps between blocks are wider than a block). The
-    same numbers as the distance to each of the nine blocks and the least of them, from
-    (K, 3) arrays instead of (K, 9)."""
-    x, y = x[:, None], y[:, None]
-    mx = np.minimum.reduce(np.maximum(_ROWS_X[:, 0] - x, x - _ROWS_X[:, 1]), axis=1)
-    my = np.minimum.reduce(np.maximum(_COLS_Y[:, 0] - y, y - _COLS_Y[:, 1]), axis=1)
+    same numbers as the distance to each of the nine blocks and the least of them, with
+    six (K,) arrays instead of a (K, 9) one."""
+    mx, my = _signed_gap(x, _ROWS_X), _signed_gap(y, _COLS_Y)
     outside = np.hypot(np.maximum(mx, 0.0), np.maximum(my, 0.0))
     return np.where(outside > 0, outside, np.maximum(-np.maximum(mx, my), 0.0))
+
+
+def _signed_gap(v: np.ndarray, intervals: list[tuple[float, float]]) -> np.ndarray:
+    """min over the intervals of max(lo - v, v - hi), one interval at a time (scalar operands
+    are numpy's fast case; a broadcast (K, 3) array costs more at these sizes)."""
+    gap = None
+    for lo, hi in intervals:
+        g = np.maximum(lo - v, v - hi)
+        gap = g if gap is None else np.minimum(gap, g)
+    return gap
 
 
 class _Beams:
