@@ -142,6 +142,10 @@ def test_near_points_keep_every_return_a_footprint_can_reach(detectors):
     must = beams.pts[(np.hypot(*(beams.pts[None] - c[:, None]).transpose(2, 0, 1)) < reach).any(axis=0)]
     assert len(near) < len(beams.pts)
     assert {tuple(p) for p in must} <= {tuple(p) for p in near}
+    # a proposal 1 m straight ahead: its window spans every beam, so every return is near
+    # (in beam order, as the windows' union gives them)
+    ahead = det._near_points(beams, np.array([[1.0, 0.0], [3.0, -1.5]]))
+    assert np.array_equal(ahead, beams.xy[np.isfinite(beams.ranges)])
 
 
 def test_fit_recovers_a_known_weight():

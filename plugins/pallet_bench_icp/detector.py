@@ -137,7 +137,7 @@ def block_distance(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.where(outside > 0, outside, np.maximum(-np.maximum(mx, my), 0.0))
 
 
-def _signed_gap(v: np.ndarray, intervals: list[tuple[float, float]]) -> np.ndarray:
+def _signed_gap(v: np.ndarray, intervals: list[list[float]]) -> np.ndarray:
     """min over the intervals of max(lo - v, v - hi), one interval at a time (scalar operands
     are numpy's fast case; a broadcast (K, 3) array costs more at these sizes)."""
     gap = None
