@@ -268,13 +268,14 @@ def block_pair_proposals(anchors: np.ndarray, centres: np.ndarray, spacing_tol: 
     if len(anchors) < 2:
         return none
     reach = centres[-1] - centres[0] + spacing_tol       # close enough to be any two blocks
-    # all pairs i < j at once, (K, K) (cheaper than gathering np.triu_indices' pairs); a
-    # squared distance with a margin picks the few near ones, the exact test follows
+    # all pairs i < j at once, (K, K) (cheaper than gathering np.triu_indices' pairs), x and
+    # y apart (a trailing axis of 2 makes numpy loop in steps of 2); a squared distance with
+    # a margin picks the few near ones, the exact test follows
     K = len(anchors)
-    delta = anchors[None, :, :] - anchors[:, None, :]     # [i, j] = anchors[j] - anchors[i]
-    d2 = delta[:, :, 0] ** 2 + delta[:, :, 1] ** 2
-    i, j = np.nonzero((d2 < (reach * (1 + 1e-6)) ** 2) & (np.arange(K)[:, None] < np.arange(K)))
-    diff = delta[i, j]
+    ax, ay = anchors[:, 0], anchors[:, 1]
+    dx, dy = ax[None, :] - ax[:, None], ay[None, :] - ay[:, None]     # [i, j]: anchors[j] - anchors[i]
+    i, j = np.nonzero((dx * dx + dy * dy < (reach * (1 + 1e-6)) ** 2) & (np.arange(K)[:, None] < np.arange(K)))
+    diff = np.stack([dx[i, j], dy[i, j]], axis=1)
     dist = np.hypot(diff[:, 0], diff[:, 1])
     near = dist < reach
     i, j, diff, dist = i[near], j[near], diff[near], dist[near]

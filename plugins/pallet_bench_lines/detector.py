@@ -42,6 +42,7 @@ from pallet_bench.segments import (
 )
 
 DEFAULT_THRESHOLD = 0.5
+MIN_SCORE = 1e-3        # faces scoring below this are dropped before the overlap suppression
 OUTSIDE_BAND = 0.05     # metres beyond each end of the face that the check looks at
 FACE_MODELS = {"800": FACE_800, "1200": FACE_1200}
 # the check's features, in `_features` column order; the residual is sum(w_<name> * feature)
@@ -117,6 +118,11 @@ class LinesDetector:
         self._models = [FACE_MODELS[f] for f in self.config.faces]
         cfg = self.config
         self._weights = np.array([getattr(cfg, "w_" + f) for f in FEATURES])
+        # the residual beyond which a face scores below MIN_SCORE (with 0.01 to spare for
+        # rounding), when `widths` and `ahead` can only raise it
+        self._prune_residual = np.inf
+        if cfg.w_widths >= 0 and cfg.w_ahead >= 0:
+            self._prune_residual = cfg.score_offset + cfg.score_scale * np.log(1 / MIN_SCORE - 1) + 0.01
 
     def detect(self, scan: Scan) -> list[Detection]:
         cfg = self.config
@@ -129,17 +135,21 @@ class LinesDetector:
         cfg = self.config
         scores, cs, ds = [], [], []
         for model in self._models:
-            c, d, feats, ok = self._candidates(beams, model)
+            c, d, feats, ok = self._candidates(beams, model, prune=True)
             res = np.where(ok, feats @ self._weights, np.inf)
             score = 1.0 / (1.0 + np.exp((res - cfg.score_offset) / cfg.score_scale))
             # hopeless hypotheses (score < 0.001) are not worth the suppression's loops
-            keep = score >= 1e-3
+            keep = score >= MIN_SCORE
             scores.append(score[keep]), cs.append(c[keep]), ds.append(d[keep])
+        if len(scores) == 1:        # one face model (the default): nothing to join
+            return self._suppress(scores[0], cs[0], ds[0])
         return self._suppress(np.concatenate(scores), np.concatenate(cs), np.concatenate(ds))
 
-    def _candidates(self, beams: "_Beams", model: FaceModel):
+    def _candidates(self, beams: "_Beams", model: FaceModel, prune: bool = False):
         """The refined face hypotheses of one model: centres (K, 2), directions (K, 2), their
-        features (K, F) and whether each is possible (K,). (Also what `fit` learns from.)"""
+        features (K, F) and whether each is possible (K,). (Also what `fit` learns from.)
+        `prune`: leave `widths` and `ahead` at 0 where the face scores below MIN_SCORE
+        without them (they only add to its residual), for `_detect`, which drops those."""
         cfg = self.config
         none = np.zeros((0, 2))
         c, d = self._proposals(beams, model)
@@ -156,7 +166,10 @@ class LinesDetector:
         for k in range(len(order)):
             if len(picked) == cfg.max_refine:
                 break
-            if all((x[k] - x[j]) * (x[k] - x[j]) + (y[k] - y[j]) * (y[k] - y[j]) >= 0.01 for j in picked):
+            for j in picked:
+                if (x[k] - x[j]) * (x[k] - x[j]) + (y[k] - y[j]) * (y[k] - y[j]) < 0.01:
+                    break
+            else:
                 picked.append(k)
         if not picked:
             return none, none, np.zeros((0, len(FEATURES))), np.zeros(0, bool)
@@ -165,22 +178,25 @@ class LinesDetector:
             c2, d2, valid = self._refine(beams, model, c, d)
             c[valid], d[valid] = c2[valid], d2[valid]
         feats, ok = self._features(beams, model, c, d)
+        live = np.ones(len(c), bool)
+        if prune:
+            live = ok & (feats @ self._weights <= self._prune_residual)
         # the block widths need every beam on the face: measured on the refined few only
-        feats[:, WIDTHS] = self._widths(beams, model, c, d)
+        feats[live, WIDTHS] = self._widths(beams, model, c, d, live)
         # and so does the look ahead of the face: a row of blocks in front of it (one stray
         # return ahead of one block is chance, clutter; two or more make a row)
-        feats[:, AHEAD] = inner_row_cost(beams.xy[np.isfinite(beams.ranges)], c, d, model, cfg.ahead_radius)
+        feats[live, AHEAD] = inner_row_cost(beams.xy[np.isfinite(beams.ranges)], c[live], d[live], model,
+                                            cfg.ahead_radius)
         return c, d, feats, ok
 
     # -- proposals: pairs of block-sized clusters spaced like two blocks of the model ---------
     def _proposals(self, beams: "_Beams", model: FaceModel):
         cfg = self.config
-        iv = _intervals(model)
-        centres = iv.mean(axis=1)
+        _, _, centres, widths = _block_bounds(model)
         cl = beams.clusters
         ext = cl.extent
         # a block seen obliquely shows its front and one side: up to the block's diagonal
-        longest = np.hypot((iv[:, 1] - iv[:, 0]).max(), BLOCK_DEPTH) + cfg.block_slack
+        longest = np.hypot(widths.max(), BLOCK_DEPTH) + cfg.block_slack
         keep = (ext >= cfg.block_min) & (ext <= longest) & (cl.count >= 2)
         if cfg.long_clusters:
             # a block joined to a surface behind it (deck boards seen at scan height, a wall):
@@ -209,36 +225,34 @@ class LinesDetector:
         fb = face_beams(beams, c, d, model.width / 2 + 0.05, cfg.samples)
         cn, possible, denom, t, dr = fb.cn, fb.possible, fb.denom, fb.t, fb.dr
         # state: 0 on the line, 1 in front, 2 behind / no return, 3 behind but within the
-        # pallet's depth (1.25 m, perpendicular to the face)
-        deep = dr * -denom
+        # pallet's depth (1.25 m, perpendicular to the face); `rise` is minus the depth behind
+        # the face line (dr * denom, not dr * -denom: the sign spares a pass over the beams)
+        rise = dr * denom
         on = np.abs(dr) < cfg.line_tol
-        state = np.where(on, 0, np.where(dr < 0, 1, np.where((deep > cfg.line_tol) & (deep < 1.25), 3, 2)))
-        edges, codes, nreg = _regions(model, cfg.edge_margin)
+        state = np.where(on, 0, np.where(dr < 0, 1, np.where((rise < -cfg.line_tol) & (rise > -1.25), 3, 2)))
+        edges, codes4, nreg = _regions(model, cfg.edge_margin)
         cells = nreg * 4
-        region4 = (4 * codes)[np.searchsorted(edges, t)]   # region * 4: the cell of state 0
-        region4[denom > -0.1] = 0                          # grazing rays: not judged
-        region4[~possible] = 0                             # nor impossible faces
+        # region * 4 (the cell of state 0); 0 (not judged) for grazing rays and impossible faces
+        region4 = codes4[np.searchsorted(edges, t)] * (~(denom > -0.1) & possible[:, None])
         key = (region4 + state + (np.arange(P) * cells)[:, None]).ravel()
         # every count below is a sum of (region, state) cells: one product with a 0/1 matrix
         sums, blocks_on = _table_sums(model)
         S = np.bincount(key, minlength=P * cells).reshape(P, cells) @ sums
         # (no-return beams have NaN depths: only on-line ones, always finite, may enter the product)
-        perp2 = np.bincount(key, weights=np.where(on, deep * deep, 0.0).ravel(),
+        perp2 = np.bincount(key, weights=np.where(on, rise * rise, 0.0).ravel(),
                             minlength=P * cells).reshape(P, cells) @ blocks_on
         B = len(model.blocks)
         on_j, vis_j, behind_j = S[:, :B], S[:, B:2 * B], S[:, 2 * B:3 * B]
-        nb, no, open_behind, open_body, front, beyond_on, beyond_all = S[:, 3 * B:].T
+        judged, no, open_behind, open_body, front, beyond_on, beyond_all, on_blk, vis_blk = S[:, 3 * B:].T
         # a block hidden behind something (beams stopping in front) is unknown, not missing
-        seen = (vis_j > 0) & (on_j >= np.maximum(1, 0.5 * vis_j))
-        on_blk = on_j.sum(axis=1)
-        nseen = seen.sum(axis=1)
+        nseen = ((vis_j > 0) & (on_j >= np.maximum(1, 0.5 * vis_j))).sum(axis=1)
         # seen nearly edge-on, rows of blocks of other things mimic a face (and PDT's labels
         # stop at ~70 deg): a view angle above view_soft_deg costs, above max_view_deg rules out
         view = np.degrees(np.arccos(np.minimum(-cn / np.hypot(c[:, 0], c[:, 1]), 1.0)))
-        feats = np.empty((P, len(FEATURES)))
-        feats[:, 0] = 1.0 - on_blk / vis_j.sum(axis=1)        # block
+        feats = np.zeros((P, len(FEATURES)))   # `widths`, `ahead`: filled in by `_candidates`
+        feats[:, 0] = 1.0 - on_blk / vis_blk                   # block
         feats[:, 1] = 1.0 - open_behind / no                   # open
-        feats[:, 2] = front / (nb + no)                        # front
+        feats[:, 2] = front / judged                           # front
         feats[:, 3] = np.sqrt(perp2 / on_blk) / 0.01           # rms, per cm
         feats[:, 4] = B - nseen                                # missing
         # the face ends at its outer blocks: a surface continuing on the line beyond them
@@ -252,14 +266,13 @@ class LinesDetector:
         # blocks, seen through the openings when the face is oblique) vs. a row of boxes or
         # posts with open space or a far wall behind its gaps
         feats[:, 8] = open_body / np.maximum(no, 1)            # inner
-        feats[:, 9] = 0.0    # `widths`: filled in by `_candidates` for the refined faces only
-        feats[:, 10] = 0.0   # `ahead`: likewise
         ok = possible & (nseen >= cfg.min_blocks) & (no > 0) & np.isfinite(feats).all(axis=1) \
             & (view <= cfg.max_view_deg)
         return feats, ok
 
     # -- block widths: pallet-like rows of three things show other blocks than a pallet's ----
-    def _widths(self, beams: "_Beams", model: FaceModel, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+    def _widths(self, beams: "_Beams", model: FaceModel, c: np.ndarray, d: np.ndarray,
+                rows: np.ndarray | None = None) -> np.ndarray:
         """Centimetres (K,) by which the measured block widths of K faces miss the nearer of
         two profiles, summed over the blocks, each beyond `width_tol`: the face model's own
         widths (EUR 800: 10 / 14.5 / 10 cm, what the simulator renders) and every block
@@ -269,12 +282,15 @@ class LinesDetector:
         projections (its visible side projects onto its edge, so oblique views do not widen
         it) of the run of consecutive on-line beams through it; a block counts as narrow
         only where both its edges are clean (the next beams pass behind the face), not
-        where it is cut off, hidden or unseen. Call inside np.errstate(all="ignore")."""
+        where it is cut off, hidden or unseen. `rows` (K,) bool: measure only those faces
+        (their beams are sampled as among all K). Call inside np.errstate(all="ignore")."""
         cfg = self.config
-        if len(c) == 0:
-            return np.zeros(0)
         cz, u = c[:, 0] + 1j * c[:, 1], d[:, 0] + 1j * d[:, 1]
         beam, _ = _window(beams, cz, u, model.width / 2 + 0.05, 4 * cfg.samples)
+        if rows is not None:
+            beam, cz, u, c, d = beam[rows], cz[rows], u[rows], c[rows], d[rows]
+        if len(c) == 0:
+            return np.zeros(0)
         # the beams' points in face coordinates: real = along the face, imag = off the line
         # (positive on the side of u's left normal; the sensor's side is the sign of -c . n)
         w = (beams.z[beam] - cz[:, None]) * np.conj(u)[:, None]
@@ -402,23 +418,32 @@ def block_widths(t: np.ndarray, on: np.ndarray, behind: np.ndarray, intervals: n
     member = on3 & (run >= first) & (run <= last) & (tt >= lo - reach) & (tt <= hi + reach)
     count = member.sum(axis=2)
     width = np.where(member, tt, -np.inf).max(axis=2) - np.where(member, tt, np.inf).min(axis=2)
-    idx = np.arange(W)
-    i_first = np.where(member, idx, W).min(axis=2)
-    i_last = np.where(member, idx, -1).max(axis=2)
+    # the first and last member beam (argmax: the first True), W and -1 where there is none
+    i_first = np.where(count > 0, member.argmax(axis=2), W)
+    i_last = np.where(count > 0, W - 1 - member[:, :, ::-1].argmax(axis=2), -1)
     rows = np.arange(K)[:, None]
     # (np.minimum/np.maximum: np.clip's Python layers cost more than the arithmetic here)
-    before = behind[rows, np.minimum(np.maximum(i_first - 1, 0), W - 1)] & (i_first > 0)
-    after = behind[rows, np.minimum(np.maximum(i_last + 1, 0), W - 1)] & (i_last < W - 1)
+    # (i_first <= W and i_last >= -1: one side of each clamp can bind)
+    before = behind[rows, np.maximum(i_first - 1, 0)] & (i_first > 0)
+    after = behind[rows, np.minimum(i_last + 1, W - 1)] & (i_last < W - 1)
     ok = count >= 2
     return np.where(ok, width, np.nan), ok & before & after
 
 
-_REGION_CACHE: dict = {}
-_INTERVALS: dict = {}
-_NEAR_EDGES: dict = {}
-_SUMS: dict = {}
-_PROFILES: dict = {}
-_BLOCK_BOUNDS: dict = {}
+def _per_model(build):
+    """Cache `build(model, *args)` per face model object and arguments. Keyed by identity
+    (the entry holds the model, so its id stays its own): hashing the frozen dataclass
+    costs about a microsecond, and the stages ask for these tables ~20 times a frame."""
+    cache: dict = {}
+
+    @functools.wraps(build)
+    def get(model: FaceModel, *args):
+        key = (id(model), *args)
+        hit = cache.get(key)
+        if hit is None or hit[0] is not model:
+            hit = cache[key] = (model, build(model, *args))
+        return hit[1]
+    return get
 
 
 def _window(beams: "_Beams", cz: np.ndarray, u: np.ndarray, half: float, most: int):
@@ -436,76 +461,72 @@ def _window(beams: "_Beams", cz: np.ndarray, u: np.ndarray, half: float, most: i
     return i0[:, None] + (np.arange(W) * (span[:, None] / max(W - 1, 1))).astype(int), valid
 
 
+@_per_model
 def _table_sums(model: FaceModel) -> tuple[np.ndarray, np.ndarray]:
     """0/1 matrices that turn `_features`' (region, state) cell counts, flattened as
-    region * 4 + state, into its sums: (cells, 3B + 7) columns on_j, visible_j (on or
-    behind), behind_j for each block j, then beams on blocks, on the openings, opening beams
-    behind, opening beams within the pallet's depth, beams in front (blocks and openings),
-    beyond the ends on the line, beyond the ends at all; and (cells,) the on-block cells."""
-    if model not in _SUMS:
-        B = len(model.blocks)
-        M = np.zeros(((B + 3) * 4, 3 * B + 7))
-        cell = lambda region, state: 4 * region + state  # noqa: E731
-        for j in range(B):
-            M[cell(j + 1, 0), j] = 1
-            M[[cell(j + 1, 0), cell(j + 1, 2), cell(j + 1, 3)], B + j] = 1
-            M[[cell(j + 1, 2), cell(j + 1, 3)], 2 * B + j] = 1
-            M[[cell(j + 1, st) for st in range(4)], 3 * B] = 1
-            M[cell(j + 1, 1), 3 * B + 4] = 1
-        M[[cell(B + 1, st) for st in range(4)], 3 * B + 1] = 1
-        M[[cell(B + 1, 2), cell(B + 1, 3)], 3 * B + 2] = 1
-        M[cell(B + 1, 3), 3 * B + 3] = 1
-        M[cell(B + 1, 1), 3 * B + 4] = 1
-        M[cell(B + 2, 0), 3 * B + 5] = 1
-        M[[cell(B + 2, st) for st in range(4)], 3 * B + 6] = 1
-        _SUMS[model] = (M, M[:, :B].sum(axis=1))
-    return _SUMS[model]
+    region * 4 + state, into its sums: (cells, 3B + 9) columns on_j, visible_j (on or
+    behind), behind_j for each block j, then beams on blocks and openings, on the openings,
+    opening beams behind, opening beams within the pallet's depth, beams in front (blocks
+    and openings), beyond the ends on the line, beyond the ends at all, on any block,
+    visible on any block; and (cells,) the on-block cells."""
+    B = len(model.blocks)
+    M = np.zeros(((B + 3) * 4, 3 * B + 9))
+    cell = lambda region, state: 4 * region + state  # noqa: E731
+    for j in range(B):
+        M[cell(j + 1, 0), j] = 1
+        M[[cell(j + 1, 0), cell(j + 1, 2), cell(j + 1, 3)], B + j] = 1
+        M[[cell(j + 1, 2), cell(j + 1, 3)], 2 * B + j] = 1
+        M[[cell(j + 1, st) for st in range(4)], 3 * B] = 1
+        M[cell(j + 1, 1), 3 * B + 4] = 1
+    M[[cell(B + 1, st) for st in range(4)], 3 * B] = 1
+    M[[cell(B + 1, st) for st in range(4)], 3 * B + 1] = 1
+    M[[cell(B + 1, 2), cell(B + 1, 3)], 3 * B + 2] = 1
+    M[cell(B + 1, 3), 3 * B + 3] = 1
+    M[cell(B + 1, 1), 3 * B + 4] = 1
+    M[cell(B + 2, 0), 3 * B + 5] = 1
+    M[[cell(B + 2, st) for st in range(4)], 3 * B + 6] = 1
+    M[:, 3 * B + 7] = M[:, :B].sum(axis=1)
+    M[:, 3 * B + 8] = M[:, B:2 * B].sum(axis=1)
+    return M, M[:, :B].sum(axis=1)
 
 
+@_per_model
 def _near_edges(model: FaceModel) -> np.ndarray:
     """Sorted edges of the blocks widened by 3 cm: positions t along the face with an odd
     `np.searchsorted(edges, t)` are near a block (the openings are far wider than 6 cm)."""
-    if model not in _NEAR_EDGES:
-        iv = _intervals(model)
-        _NEAR_EDGES[model] = np.stack([iv[:, 0] - 0.03, iv[:, 1] + 0.03], axis=1).ravel()
-    return _NEAR_EDGES[model]
+    iv = _intervals(model)
+    return np.stack([iv[:, 0] - 0.03, iv[:, 1] + 0.03], axis=1).ravel()
 
 
+@_per_model
 def _block_bounds(model: FaceModel):
     """`_refine`'s per-model constants: the blocks' extents widened to stay inside the
     neighbouring openings, as (1, B, 1) lower and upper bounds, the block centres and
     widths (B,)."""
-    if model not in _BLOCK_BOUNDS:
-        iv = _intervals(model)
-        reach = 0.5 * model.opening - 0.02           # stay inside the neighbouring openings
-        _BLOCK_BOUNDS[model] = (iv[None, :, :1] - reach, iv[None, :, 1:] + reach, iv.mean(axis=1), iv[:, 1] - iv[:, 0])
-    return _BLOCK_BOUNDS[model]
+    iv = _intervals(model)
+    reach = 0.5 * model.opening - 0.02           # stay inside the neighbouring openings
+    return iv[None, :, :1] - reach, iv[None, :, 1:] + reach, iv.mean(axis=1), iv[:, 1] - iv[:, 0]
 
 
+@_per_model
 def _profiles(model: FaceModel, alike: float) -> np.ndarray:
     """(2, B) block widths of the two profiles `_widths` accepts: the model's, all `alike`
     (<= 0: the model's twice, i.e. off)."""
-    key = (model, alike)
-    if key not in _PROFILES:
-        own = _intervals(model) @ np.array([-1.0, 1.0])
-        _PROFILES[key] = np.stack([own, np.full(len(own), alike) if alike > 0 else own])
-    return _PROFILES[key]
+    own = _intervals(model) @ np.array([-1.0, 1.0])
+    return np.stack([own, np.full(len(own), alike) if alike > 0 else own])
 
 
+@_per_model
 def _intervals(model: FaceModel) -> np.ndarray:
-    if model not in _INTERVALS:
-        _INTERVALS[model] = model.block_intervals()
-    return _INTERVALS[model]
+    return model.block_intervals()
 
 
+@_per_model
 def _regions(model: FaceModel, margin: float):
-    """`segments.face_regions` of a face model (edges, codes) and the number of region
-    codes, cached per model and margin."""
-    key = (model, margin)
-    if key not in _REGION_CACHE:
-        edges, codes = face_regions(_intervals(model), margin, OUTSIDE_BAND)
-        _REGION_CACHE[key] = (edges, codes, len(model.blocks) + 3)
-    return _REGION_CACHE[key]
+    """`segments.face_regions` of a face model (edges, codes * 4: the first cell of each
+    region in `_features`' table) and the number of region codes, cached per model and margin."""
+    edges, codes = face_regions(_intervals(model), margin, OUTSIDE_BAND)
+    return edges, 4 * codes, len(model.blocks) + 3
 
 
 @functools.lru_cache(maxsize=8)
@@ -527,7 +548,11 @@ class _Beams:
         self.ranges, self.n = r, scan.beams
         self.angle_min, self.inc = scan.angle_min, scan.angle_increment
         self.cos, self.sin = _trig(scan.beams, scan.angle_min, scan.angle_increment)
-        self.xy = np.stack([r * self.cos, r * self.sin], axis=1)
+        # (r cos, r sin) written into the columns: cheaper than a stack or an (N, 1) x (N, 2)
+        # broadcast, which numpy walks two numbers at a time
+        self.xy = np.empty((self.n, 2))
+        np.multiply(r, self.cos, out=self.xy[:, 0])
+        np.multiply(r, self.sin, out=self.xy[:, 1])
         self.z = self.xy[:, 0] + 1j * self.xy[:, 1]     # the points as complex numbers x + iy
 
     def cluster(self, jump_min: float, jump_ratio: float) -> "_Beams":
