@@ -52,7 +52,7 @@ def _cluster_bounds(xy: np.ndarray, angle_increment: float, jump_min: float,
     start[1:] &= ~joined
     stop = valid.copy()
     stop[:-1] &= ~joined
-    return np.flatnonzero(start), np.flatnonzero(stop) + 1
+    return start.nonzero()[0], stop.nonzero()[0] + 1       # (np.flatnonzero's Python layer costs more)
 
 
 @dataclass(frozen=True)
@@ -181,7 +181,7 @@ def summarize_clusters(xy: np.ndarray, ranges: list[tuple[int, int]] | np.ndarra
     # no-return points (outside every cluster) count 0 in the running sums
     filled = np.where(np.isfinite(xy), xy, 0.0)
     csum = np.zeros((len(xy) + 1, 2))
-    np.cumsum(filled, axis=0, out=csum[1:])
+    filled.cumsum(axis=0, out=csum[1:])
     count = stop - start
     centroid = (csum[stop] - csum[start]) / count[:, None]
     r = np.hypot(xy[:, 0], xy[:, 1])
@@ -193,16 +193,16 @@ def summarize_clusters(xy: np.ndarray, ranges: list[tuple[int, int]] | np.ndarra
     # cluster's start to the last one's stop gets its cluster's minimum (NaN in the gaps)
     level = np.full(2 * len(start) - 1, np.nan)
     level[::2] = rmin
-    at_min = start[0] + np.flatnonzero(r[start[0]:stop[-1]] == np.repeat(level, bounds[1:] - bounds[:-1]))
-    nearest_idx = at_min[np.searchsorted(at_min, start)]
+    at_min = start[0] + (r[start[0]:stop[-1]] == level.repeat(bounds[1:] - bounds[:-1])).nonzero()[0]
+    nearest_idx = at_min[at_min.searchsorted(start)]
     return Clusters(start, stop, count, centroid, xy[start], xy[stop - 1], xy[nearest_idx])
 
 
 def _ranges_concat(start: np.ndarray, stop: np.ndarray) -> np.ndarray:
     """np.concatenate([np.arange(a, b) for a, b in zip(start, stop)]) without the loop."""
     count = stop - start
-    end = np.cumsum(count)                   # where each range ends in the output
-    return np.arange(end[-1] if len(end) else 0) + np.repeat(start - (end - count), count)
+    end = count.cumsum()                     # where each range ends in the output
+    return np.arange(end[-1] if len(end) else 0) + (start - (end - count)).repeat(count)
 
 
 @dataclass(frozen=True)
@@ -274,15 +274,15 @@ def block_pair_proposals(anchors: np.ndarray, centres: np.ndarray, spacing_tol: 
     K = len(anchors)
     ax, ay = anchors[:, 0], anchors[:, 1]
     dx, dy = ax[None, :] - ax[:, None], ay[None, :] - ay[:, None]     # [i, j]: anchors[j] - anchors[i]
-    i, j = np.nonzero((dx * dx + dy * dy < (reach * (1 + 1e-6)) ** 2) & (np.arange(K)[:, None] < np.arange(K)))
+    i, j = ((dx * dx + dy * dy < (reach * (1 + 1e-6)) ** 2) & (np.arange(K)[:, None] < np.arange(K))).nonzero()
     diff = np.stack([dx[i, j], dy[i, j]], axis=1)
     dist = np.hypot(diff[:, 0], diff[:, 1])
-    near = dist < reach
+    near = (dist < reach).nonzero()[0]            # indices: cheaper than four boolean gathers
     i, j, diff, dist = i[near], j[near], diff[near], dist[near]
     # every pair of blocks a < b at once (rows in the order a, then b), not a loop over them
     B = len(centres)
     a, b = np.array([(a, b) for a in range(B) for b in range(a + 1, B)], dtype=int).reshape(-1, 2).T
-    pair, k = np.nonzero(np.abs(dist[None, :] - (centres[b] - centres[a])[:, None]) < spacing_tol)
+    pair, k = (np.abs(dist[None, :] - (centres[b] - centres[a])[:, None]) < spacing_tol).nonzero()
     if len(k) == 0:
         return none
     d = diff[k] / dist[k, None]
@@ -341,13 +341,13 @@ def blocks_ahead(points: np.ndarray, c: np.ndarray, d: np.ndarray, block_centres
     probes = c[:, None, :] + block_centres[None, :, None] * d[:, None, :] + spacing * n[:, None, :]
     # each probe is compared only with the points in its strip of x +- radius (any point
     # will do, so the sort need not be stable)
-    order = np.argsort(points[:, 0])
+    order = points[:, 0].argsort()
     px, py = points[order, 0], points[order, 1]
     qx, qy = probes[..., 0].ravel(), probes[..., 1].ravel()
-    lo = np.searchsorted(px, qx - radius)
-    hi = np.searchsorted(px, qx + radius, side="right")
+    lo = px.searchsorted(qx - radius)
+    hi = px.searchsorted(qx + radius, side="right")
     idx = _ranges_concat(lo, hi)
-    owner = np.repeat(np.arange(len(qx)), hi - lo)
+    owner = np.arange(len(qx)).repeat(hi - lo)
     dx, dy = px[idx] - qx[owner], py[idx] - qy[owner]
     hit = np.zeros(len(qx), bool)
     hit[owner[dx * dx + dy * dy < radius * radius]] = True

@@ -156,7 +156,7 @@ class LinesDetector:
         if len(c) == 0:
             return none, none, np.zeros((0, len(FEATURES))), np.zeros(0, bool)
         res = self._check(beams, model, c, d)
-        order = np.argsort(res, kind="stable")
+        order = res.argsort(kind="stable")
         order = order[res[order] < cfg.score_offset + cfg.refine_margin]
         # proposals of one face converge under refinement: refine only the best of them,
         # at least 10 cm apart
@@ -176,11 +176,11 @@ class LinesDetector:
         c, d = co[picked], d[order[picked]]
         for _ in range(cfg.refine_iterations):
             c2, d2, valid = self._refine(beams, model, c, d)
-            c[valid], d[valid] = c2[valid], d2[valid]
+            c, d = np.where(valid[:, None], c2, c), np.where(valid[:, None], d2, d)
         feats, ok = self._features(beams, model, c, d)
-        live = np.ones(len(c), bool)
+        live = np.arange(len(c))
         if prune:
-            live = ok & (feats @ self._weights <= self._prune_residual)
+            live = (ok & (feats @ self._weights <= self._prune_residual)).nonzero()[0]
         # the block widths need every beam on the face: measured on the refined few only
         feats[live, WIDTHS] = self._widths(beams, model, c, d, live)
         # and so does the look ahead of the face: a row of blocks in front of it (one stray
@@ -233,7 +233,7 @@ class LinesDetector:
         edges, codes4, nreg = _regions(model, cfg.edge_margin)
         cells = nreg * 4
         # region * 4 (the cell of state 0); 0 (not judged) for grazing rays and impossible faces
-        region4 = codes4[np.searchsorted(edges, t)] * (~(denom > -0.1) & possible[:, None])
+        region4 = codes4[edges.searchsorted(t)] * (~(denom > -0.1) & possible[:, None])
         key = (region4 + state + (np.arange(P) * cells)[:, None]).ravel()
         # every count below is a sum of (region, state) cells: one product with a 0/1 matrix
         sums, blocks_on = _table_sums(model)
@@ -282,7 +282,7 @@ class LinesDetector:
         projections (its visible side projects onto its edge, so oblique views do not widen
         it) of the run of consecutive on-line beams through it; a block counts as narrow
         only where both its edges are clean (the next beams pass behind the face), not
-        where it is cut off, hidden or unseen. `rows` (K,) bool: measure only those faces
+        where it is cut off, hidden or unseen. `rows` (indices): measure only those faces
         (their beams are sampled as among all K). Call inside np.errstate(all="ignore")."""
         cfg = self.config
         cz, u = c[:, 0] + 1j * c[:, 1], d[:, 0] + 1j * d[:, 1]
@@ -320,7 +320,7 @@ class LinesDetector:
         z = beams.z[beam]                                                    # (K, W)
         w = (z - cz[:, None]) * np.conj(u)[:, None]         # face coordinates (along, off the line)
         on = (np.abs(w.imag) < cfg.line_tol) & valid[:, None]
-        near = on & (np.searchsorted(_near_edges(model), w.real) % 2 == 1)    # within 3 cm of a block
+        near = on & (_near_edges(model).searchsorted(w.real) % 2 == 1)    # within 3 cm of a block
         valid &= near.sum(axis=1) >= 3
         pts = np.where(near, z, 0.0)
         wt = near.astype(float)
@@ -331,7 +331,7 @@ class LinesDetector:
             u2 = np.exp(0.5j * np.arctan2(s.imag, s.real))      # (np.angle, without its Python layer)
             if step < 2:                     # (the last round's weights would go unused)
                 resid = np.abs((q * np.conj(u2)[:, None]).imag)
-                wt = near * np.minimum(1.0, 0.01 / np.maximum(resid, 1e-9))    # Huber, 1 cm
+                wt = near * (0.01 / np.maximum(resid, 0.01))     # Huber, 1 cm: min(1, 0.01 / resid)
         u2 = np.where((u2 * np.conj(u)).real < 0, -u2, u2)
         c2 = p0 + ((cz - p0) * np.conj(u2)).real * u2       # old centre on the new line
         # each block's extent along the refitted line, from the returns on it
@@ -377,7 +377,7 @@ class LinesDetector:
         alive = [True] * N
         # Seen obliquely, the middle and back rows show the same block pattern as the face, a
         # row depth (0.53 m, 1.06 m) further from the sensor: they are the same pallet.
-        for i in np.argsort(np.hypot(c[:, 0], c[:, 1]), kind="stable").tolist():
+        for i in np.hypot(c[:, 0], c[:, 1]).argsort(kind="stable").tolist():
             if alive[i]:
                 inner = [j for j in range(N) if j != i and alive[j] and behind(i, j)]
                 if inner:
@@ -409,7 +409,7 @@ def block_widths(t: np.ndarray, on: np.ndarray, behind: np.ndarray, intervals: n
     surface joined on the line does not make it endless); its width is their span in t
     (NaN under two beams); an edge is clean when the beam past it passes behind."""
     K, W = t.shape
-    run = np.cumsum(~on, axis=1)[:, None, :]            # consecutive on-line beams share it
+    run = (~on).cumsum(axis=1)[:, None, :]              # consecutive on-line beams share it
     tt, on3 = t[:, None, :], on[:, None, :]
     lo, hi = intervals[None, :, :1], intervals[None, :, 1:]
     seed = on3 & (tt >= lo) & (tt <= hi)                 # (K, B, W)
