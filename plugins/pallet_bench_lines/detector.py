@@ -233,19 +233,22 @@ class LinesDetector:
         edges, codes4, nreg = _regions(model, cfg.edge_margin)
         cells = nreg * 4
         # region * 4 (the cell of state 0); 0 (not judged) for grazing rays and impossible faces
-        region4 = codes4[edges.searchsorted(t)] * (~(denom > -0.1) & possible[:, None])
+        # (a NaN ray, of a NaN face, is region 0 either way: its NaN t sorts past every edge)
+        region4 = codes4[edges.searchsorted(t)] * ((denom <= -0.1) & possible[:, None])
         key = (region4 + state + (np.arange(P) * cells)[:, None]).ravel()
         # every count below is a sum of (region, state) cells: one product with a 0/1 matrix
         sums, blocks_on = _table_sums(model)
-        S = np.bincount(key, minlength=P * cells).reshape(P, cells) @ sums
+        # (sums by rows, S[k] one sum over all faces: numpy walks a (P, 3) column block three
+        # numbers at a time, a (3, P) row block in one go)
+        S = sums.T @ np.bincount(key, minlength=P * cells).reshape(P, cells).T
         # (no-return beams have NaN depths: only on-line ones, always finite, may enter the product)
         perp2 = np.bincount(key, weights=np.where(on, rise * rise, 0.0).ravel(),
                             minlength=P * cells).reshape(P, cells) @ blocks_on
         B = len(model.blocks)
-        on_j, vis_j, behind_j = S[:, :B], S[:, B:2 * B], S[:, 2 * B:3 * B]
-        judged, no, open_behind, open_body, front, beyond_on, beyond_all, on_blk, vis_blk = S[:, 3 * B:].T
+        on_j, vis_j, behind_j = S[:B], S[B:2 * B], S[2 * B:3 * B]             # (B, P)
+        judged, no, open_behind, open_body, front, beyond_on, beyond_all, on_blk, vis_blk = S[3 * B:]
         # a block hidden behind something (beams stopping in front) is unknown, not missing
-        nseen = ((vis_j > 0) & (on_j >= np.maximum(1, 0.5 * vis_j))).sum(axis=1)
+        nseen = ((vis_j > 0) & (on_j >= np.maximum(1, 0.5 * vis_j))).sum(axis=0)
         # seen nearly edge-on, rows of blocks of other things mimic a face (and PDT's labels
         # stop at ~70 deg): a view angle above view_soft_deg costs, above max_view_deg rules out
         view = np.degrees(np.arccos(np.minimum(-cn / np.hypot(c[:, 0], c[:, 1]), 1.0)))
@@ -261,7 +264,7 @@ class LinesDetector:
         feats[:, 6] = np.maximum(view - cfg.view_soft_deg, 0.0) / 10.0
         # a block whose beams pass behind the face line is contradicted (something else, or
         # the face placed one block off), not merely unseen: hidden blocks stop beams in front
-        feats[:, 7] = ((behind_j > on_j) & (behind_j >= 2)).sum(axis=1)   # absent
+        feats[:, 7] = ((behind_j > on_j) & (behind_j >= 2)).sum(axis=0)   # absent
         # the pallet's body behind the face: opening beams that end within its depth (the inner
         # blocks, seen through the openings when the face is oblique) vs. a row of boxes or
         # posts with open space or a far wall behind its gaps
@@ -286,9 +289,9 @@ class LinesDetector:
         (their beams are sampled as among all K). Call inside np.errstate(all="ignore")."""
         cfg = self.config
         cz, u = c[:, 0] + 1j * c[:, 1], d[:, 0] + 1j * d[:, 1]
-        beam, _ = _window(beams, cz, u, model.width / 2 + 0.05, 4 * cfg.samples)
+        beam, _ = _window(beams, cz, u, model.width / 2 + 0.05, 4 * cfg.samples, rows)
         if rows is not None:
-            beam, cz, u, c, d = beam[rows], cz[rows], u[rows], c[rows], d[rows]
+            cz, u, c, d = cz[rows], u[rows], c[rows], d[rows]
         if len(c) == 0:
             return np.zeros(0)
         # the beams' points in face coordinates: real = along the face, imag = off the line
@@ -320,7 +323,7 @@ class LinesDetector:
         z = beams.z[beam]                                                    # (K, W)
         w = (z - cz[:, None]) * np.conj(u)[:, None]         # face coordinates (along, off the line)
         on = (np.abs(w.imag) < cfg.line_tol) & valid[:, None]
-        near = on & (_near_edges(model).searchsorted(w.real) % 2 == 1)    # within 3 cm of a block
+        near = on & (_near_edges(model).searchsorted(w.real) & 1).astype(bool)   # odd: within 3 cm of a block
         valid &= near.sum(axis=1) >= 3
         pts = np.where(near, z, 0.0)
         wt = near.astype(float)
@@ -446,10 +449,11 @@ def _per_model(build):
     return get
 
 
-def _window(beams: "_Beams", cz: np.ndarray, u: np.ndarray, half: float, most: int):
+def _window(beams: "_Beams", cz: np.ndarray, u: np.ndarray, half: float, most: int, rows=None):
     """Beam indices (K, W) spread evenly over each of K faces (complex centres `cz`, unit
     directions `u`, +-`half` along them), at most `most` per face, and whether each face
-    spans a usable window (K,)."""
+    spans a usable window (K,); with `rows` (indices), only those faces' rows, sampled as
+    among all K (W is the widest face's)."""
     ends = cz + np.array([[-half], [half]]) * u          # (2, K): both ends of each face
     ia = (np.arctan2(ends.imag, ends.real) - beams.angle_min) / beams.inc
     i0 = np.minimum(np.maximum(np.floor(np.minimum(ia[0], ia[1])).astype(int), 0), beams.n - 1)
@@ -458,6 +462,8 @@ def _window(beams: "_Beams", cz: np.ndarray, u: np.ndarray, half: float, most: i
     valid = (span >= 2) & (span <= beams.n // 2)
     span = np.where(valid, span, 0)
     W = int(min(most, span.max(initial=0) + 1))
+    if rows is not None:
+        i0, span, valid = i0[rows], span[rows], valid[rows]
     return i0[:, None] + (np.arange(W) * (span[:, None] / max(W - 1, 1))).astype(int), valid
 
 
