@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from detector_scenes import room, scan_of, side_on_pallet
+from detector_scenes import clutter_scene, face_pose, pallet_scene, room, scan_of, side_on_pallet
 from pallet_bench.pallet import BLOCK_DEPTH, FACE_800, PALLET_LENGTH
 from pallet_bench.plugins import load_detector
-from pallet_bench_lines.detector import FEATURES, _Beams, block_widths
+from pallet_bench_lines.detector import FEATURES, MIN_SCORE, _Beams, block_widths
 
 WIDTHS = FEATURES.index("widths")
 ROWS = (0.0, (PALLET_LENGTH - BLOCK_DEPTH) / 2, PALLET_LENGTH - BLOCK_DEPTH)   # block rows behind the face
@@ -109,3 +109,85 @@ def test_inner_rows_of_a_side_on_pallet_are_not_faces():
     scans = [side_on_pallet(yaw, seed) for yaw in (0.3, -0.5) for seed in (0, 1)]
     assert all(max((d.score for d in det.detect(s)), default=0.0) < 0.5 for s in scans)
     assert sum(max((d.score for d in blind.detect(s)), default=0.0) >= 0.5 for s in scans) >= 2
+
+
+# -- the fast paths against plain references ---------------------------------------------
+
+def _unpruned_detections(det, scan):
+    """What `detect` reports, from every refined face measured in full (`prune=False`)."""
+    cfg = det.config
+    with np.errstate(all="ignore"):
+        beams = _Beams(scan, cfg.max_range).cluster(cfg.jump_min, cfg.jump_ratio)
+        c, d, feats, ok = det._candidates(beams, FACE_800)
+        res = np.where(ok, feats @ det._weights, np.inf)
+        score = 1.0 / (1.0 + np.exp((res - cfg.score_offset) / cfg.score_scale))
+        keep = score >= MIN_SCORE
+        return det._suppress(score[keep], c[keep], d[keep])
+
+
+@pytest.mark.parametrize("scene", ["pallet", "oblique", "side_on", "clutter"])
+def test_pruned_widths_and_ahead_change_no_detection(scene):
+    """`detect` skips the width and look-ahead measurements of faces already below
+    MIN_SCORE without them (they only add to the residual): the same detections as when
+    every face is measured."""
+    _, det = load_detector("lines")
+    scans = {"pallet": lambda s: scan_of(pallet_scene(face_pose(2.5, 10.0, 5.0)), seed=s),
+             "oblique": lambda s: scan_of(pallet_scene(face_pose(3.0, -25.0, 40.0)), seed=s),
+             "side_on": lambda s: side_on_pallet(0.3, s),
+             "clutter": lambda s: scan_of(clutter_scene(), seed=s)}[scene]
+    for seed in range(3):
+        scan = scans(seed)
+        assert det.detect(scan) == _unpruned_detections(det, scan)
+
+
+def test_block_pair_proposals_match_a_loop_over_pairs():
+    """The vectorised pairing against the plain double loop it replaces (same pairs, same
+    order, same numbers), on random anchors with some at exactly a block spacing."""
+    from pallet_bench.segments import block_pair_proposals
+    centres = FACE_800.block_intervals().mean(axis=1)
+    rng = np.random.default_rng(4)
+    for k in (0, 1, 2, 5, 40):
+        anchors = rng.uniform(-2.0, 2.0, (k, 2)) + [3.0, 0.0]
+        if k >= 5:
+            anchors[1] = anchors[0] + [0.0, 0.35]            # two blocks 0.35 m apart
+        cs, ds = [], []
+        for a in range(len(centres)):
+            for b in range(a + 1, len(centres)):
+                for i in range(k):
+                    for j in range(i + 1, k):
+                        diff = anchors[j] - anchors[i]
+                        dist = np.hypot(diff[0], diff[1])
+                        if dist < centres[-1] - centres[0] + 0.08 and abs(dist - (centres[b] - centres[a])) < 0.08:
+                            u = diff / dist
+                            cs.append(0.5 * ((anchors[i] - centres[a] * u) + (anchors[j] - centres[b] * u)))
+                            ds.append(u)
+        c_ref, d_ref = np.array(cs).reshape(-1, 2), np.array(ds).reshape(-1, 2)
+        view_ok = np.abs(c_ref[:, 0] * d_ref[:, 1] - c_ref[:, 1] * d_ref[:, 0]) / np.hypot(*c_ref.T) \
+            >= np.cos(np.radians(72.0))
+        c, d = block_pair_proposals(anchors, centres, 0.08, 72.0)
+        assert np.array_equal(c, c_ref[view_ok]) and np.array_equal(d, d_ref[view_ok])
+        if k >= 5:
+            assert len(c) > 0
+
+
+def test_summarize_clusters_matches_a_loop_over_clusters():
+    """Counts, ends, centroids and the nearest point (the first beam at the minimum range)
+    of every breakpoint cluster, against a per-cluster loop, on scans with gaps and ties."""
+    from pallet_bench.segments import breakpoints, summarize_clusters
+    rng = np.random.default_rng(5)
+    for trial in range(5):
+        n = 200
+        ranges = np.repeat(rng.uniform(0.5, 6.0, 20), 10) + rng.choice([0.0, 0.01], n)   # ties within clusters
+        ranges[rng.random(n) < 0.1] = np.nan
+        a = np.radians(-95.0) + np.radians(0.25) * np.arange(n)
+        xy = np.stack([ranges * np.cos(a), ranges * np.sin(a)], axis=1)
+        spans = breakpoints(xy, np.radians(0.25), 0.1, 3.0)
+        cl = summarize_clusters(xy, spans)
+        assert [(int(s), int(e)) for s, e in zip(cl.start, cl.stop)] == spans and len(cl) == len(spans)
+        for k, (s, e) in enumerate(spans):
+            pts = xy[s:e]
+            r = np.hypot(pts[:, 0], pts[:, 1])
+            assert cl.count[k] == e - s
+            assert np.array_equal(cl.first[k], pts[0]) and np.array_equal(cl.last[k], pts[-1])
+            assert np.array_equal(cl.nearest[k], pts[int(np.argmin(r))])
+            assert np.allclose(cl.centroid[k], pts.mean(axis=0), atol=1e-12)
