@@ -245,12 +245,20 @@ def face_beams(beams, c: np.ndarray, d: np.ndarray, half_width: float, samples: 
     i0 = np.minimum(np.maximum(i0, 0), beams.n - 1)
     span = np.minimum(np.maximum(i1, 0), beams.n - 1) - i0
     S = int(min(samples, span.max(initial=0) + 1))
-    idx = i0[:, None] + (np.arange(S) * (span[:, None] / max(S - 1, 1))).astype(int)
+    # (P, S) arrays updated in place where the formula allows: fewer fresh allocations,
+    # which glibc keeps returning to the system and faulting back in
+    idx = (np.arange(S) * (span[:, None] / max(S - 1, 1))).astype(int)
+    idx += i0[:, None]
     cos, sin = beams.cos[idx], beams.sin[idx]
-    denom = cos * n[:, :1] + sin * n[:, 1:]
+    denom = cos * n[:, :1]
+    denom += sin * n[:, 1:]
     r_line = cn / denom
-    t = r_line * (cos * dx + sin * dy) - cd
-    dr = beams.ranges[idx] - r_line
+    t = cos * dx
+    t += sin * dy
+    t *= r_line
+    t -= cd
+    dr = beams.ranges[idx]
+    dr -= r_line
     cn = cn[:, 0]
     return FaceBeams(n, cn, possible, idx, denom, r_line, t, dr)
 

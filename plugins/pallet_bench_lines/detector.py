@@ -232,17 +232,23 @@ class LinesDetector:
         state = np.where(on, 0, np.where(dr < 0, 1, np.where((rise < -cfg.line_tol) & (rise > -1.25), 3, 2)))
         edges, codes4, nreg = _regions(model, cfg.edge_margin)
         cells = nreg * 4
-        # region * 4 (the cell of state 0); 0 (not judged) for grazing rays and impossible faces
-        # (a NaN ray, of a NaN face, is region 0 either way: its NaN t sorts past every edge)
-        region4 = codes4[edges.searchsorted(t)] * ((denom <= -0.1) & possible[:, None])
-        key = (region4 + state + (np.arange(P) * cells)[:, None]).ravel()
+        # the cell: region * 4 (the cell of state 0), 0 (not judged) for grazing rays and
+        # impossible faces (a NaN ray, of a NaN face, is region 0 either way: its NaN t sorts
+        # past every edge)
+        key = codes4[edges.searchsorted(t)]
+        key *= (denom <= -0.1) & possible[:, None]
+        # + the state, + each face's first cell (in place: see segments.face_beams)
+        key += state
+        key += (np.arange(P) * cells)[:, None]
+        key = key.ravel()
         # every count below is a sum of (region, state) cells: one product with a 0/1 matrix
         sums, blocks_on = _table_sums(model)
         # (sums by rows, S[k] one sum over all faces: numpy walks a (P, 3) column block three
         # numbers at a time, a (3, P) row block in one go)
         S = sums.T @ np.bincount(key, minlength=P * cells).reshape(P, cells).T
         # (no-return beams have NaN depths: only on-line ones, always finite, may enter the product)
-        perp2 = np.bincount(key, weights=np.where(on, rise * rise, 0.0).ravel(),
+        rise *= rise                 # now its square (in place: see segments.face_beams)
+        perp2 = np.bincount(key, weights=np.where(on, rise, 0.0).ravel(),
                             minlength=P * cells).reshape(P, cells) @ blocks_on
         B = len(model.blocks)
         on_j, vis_j, behind_j = S[:B], S[B:2 * B], S[2 * B:3 * B]             # (B, P)
