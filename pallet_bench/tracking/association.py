@@ -59,8 +59,11 @@ def assign(cost: np.ndarray, allowed: np.ndarray) -> tuple[np.ndarray, np.ndarra
     among the `allowed` pairs (the gate). Returns matched (rows, cols)."""
     if cost.size == 0:
         return np.zeros(0, np.intp), np.zeros(0, np.intp)
-    if allowed.sum(axis=0).max() <= 1 and allowed.sum(axis=1).max() <= 1:
-        # no track competes for a detection and vice versa: the gate alone decides
+    n = np.count_nonzero(allowed)
+    if (n == np.count_nonzero(np.logical_or.reduce(allowed, 0))
+            and n == np.count_nonzero(np.logical_or.reduce(allowed, 1))):
+        # as many allowed pairs as rows and as columns with one: no track competes for a
+        # detection and vice versa, the gate alone decides (counts cost less than sums)
         return np.nonzero(allowed)
     # larger than any sum of allowed costs: the solver first maximises the number of
     # allowed pairs, then minimises their cost
