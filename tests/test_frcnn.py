@@ -262,6 +262,8 @@ def test_region_pose_is_the_best_lines_face_in_the_box_else_the_fit():
     assert det_fit._poses(scan, points, boxes) == [fit_face(points_in_box(points, det_fit.grid, b)) for b in boxes]
     with pytest.raises(ValueError, match="pose must be"):
         FrcnnConfig(pose="box")
+    with pytest.raises(ValueError, match="pose_min_score"):
+        FrcnnConfig(pose_min_score=1.5)
 
 
 @pytest.mark.skipif(not wfile.shipped_path("fast").is_file(), reason="shipped fast weights not built yet")

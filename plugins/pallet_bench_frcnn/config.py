@@ -37,6 +37,8 @@ class FrcnnConfig:
             raise ValueError(f"config must be one of {', '.join(ARCHS)}, not '{self.config}'")
         if self.pose not in ("lines", "fit"):
             raise ValueError(f"pose must be 'lines' or 'fit', not '{self.pose}'")
+        if not 0.0 <= self.pose_min_score <= 1.0 or self.pose_box_pad_px < 0:
+            raise ValueError("pose_min_score must lie in [0, 1] and pose_box_pad_px be >= 0")
         if not 0.0 <= self.score_min <= 1.0:
             raise ValueError("score_min must lie in [0, 1]")
 
