@@ -176,3 +176,16 @@ def test_sim_source_generates_once():
     src = open_dataset("sim:smoke")
     first = list(src.sequences())
     assert list(src.sequences()) == first           # the very same objects, not regenerated
+
+
+def test_simulate_help_lists_the_builtin_suites():
+    """The help's list is written out (no simulator import at CLI start): it must stay whole."""
+    import argparse
+
+    from pallet_bench.commands import simulate
+
+    parser = argparse.ArgumentParser()
+    simulate.add_parser(parser.add_subparsers())
+    help_text = next(a.help for a in parser._subparsers._group_actions[0].choices["simulate"]._actions
+                     if "--suite" in a.option_strings)
+    assert f"({', '.join(suite_names())})" in help_text

@@ -10,11 +10,11 @@ from ..errors import UserError
 
 
 def add_parser(sub) -> None:
-    from ..sim.suites import suite_names
-
     p = sub.add_parser("simulate", help="write a simulated suite as .npz sequences")
+    # the names are written out, not read from the package: that import costs every CLI
+    # start ~26 ms (tests/test_sim_suites.py keeps the list complete)
     p.add_argument("--suite", required=True, metavar="NAME",
-                   help=f"a built-in suite ({', '.join(suite_names())}) or a path to a suite .toml file")
+                   help="a built-in suite (hard, office, smoke, standard) or a path to a suite .toml file")
     p.add_argument("--seed", type=int, default=0, help="seed (default 0); the same seed gives the same bytes")
     p.add_argument("--out", required=True, metavar="DIR", help="folder to write DIR/<sequence>.npz into")
     p.set_defaults(func=main)
