@@ -32,6 +32,7 @@ import numpy as np
 
 from ..errors import UserError
 from ..pallet import wrap_angle
+from .records import read_detections
 
 LABEL = "label"
 
@@ -99,25 +100,10 @@ def agreement(truth: np.ndarray, detections: dict[str, list[np.ndarray]], radius
             "median_error_deg": split_errors(names, pairs, "median_yaw_deg")}
 
 
-def _read(path: str, threshold: float) -> dict[tuple[str, int], np.ndarray]:
-    out = {}
-    try:
-        fh = open(path, encoding="utf-8")
-    except OSError as exc:
-        raise UserError(f"{path}: cannot read: {exc.strerror}") from None
-    with fh:
-        for n, line in enumerate(fh, 1):
-            if not line.strip():
-                continue
-            try:
-                rec = json.loads(line)
-                rows = [(float(d["score"]), float(d["x"]), float(d["y"]),
-                         np.nan if d.get("yaw") is None else float(d["yaw"])) for d in rec["detections"]]
-                out[(str(rec["sequence"]), int(rec["frame"]))] = np.array(
-                    [r for r in rows if r[0] >= threshold], float).reshape(-1, 4)
-            except (ValueError, KeyError, TypeError) as exc:
-                raise UserError(f"{path}: line {n}: not a --detections record ({type(exc).__name__}: {exc})") from None
-    return out
+def _above(detections: list, threshold: float) -> np.ndarray:
+    """(k, 4) rows score, x, y, yaw (NaN: none) of one frame's detections scoring >= threshold."""
+    return np.array([(d.score, d.x, d.y, np.nan if d.yaw is None else d.yaw)
+                     for d in detections if d.score >= threshold], float).reshape(-1, 4)
 
 
 def main(argv=None) -> int:
@@ -137,7 +123,7 @@ def main(argv=None) -> int:
             name, sep, path = kv.partition("=")
             if not sep or not name or name == LABEL or name in files:
                 raise UserError(f"--detections {kv}: expected NAME=FILE.jsonl with a new name other than '{LABEL}'")
-            files[name] = _read(path, a.threshold)
+            files[name] = read_detections(path)
         from .runner import frame_truth, load_sequences
 
         sequences, _ = load_sequences(a.dataset, a.seed, a.average_frames)
@@ -149,13 +135,14 @@ def main(argv=None) -> int:
                     truth.append(t[0])
                     keys.append((seq.name, i))
         for name, recs in files.items():
-            missing = [k for k in keys if k not in recs]
+            missing = [(s, i) for s, i in keys if i >= len(recs.get(s, ()))]
             if missing:
                 raise UserError(f"{name}: no record of {missing[0][0]} frame {missing[0][1]} "
                                 f"(recorded on another dataset, seed or --average-frames?)")
         if not truth:
             raise UserError(f"{a.dataset}: no frame with exactly one labelled face")
-        res = agreement(np.array(truth, float), {n: [r[k] for k in keys] for n, r in files.items()}, a.radius)
+        res = agreement(np.array(truth, float),
+                        {n: [_above(r[s][i], a.threshold) for s, i in keys] for n, r in files.items()}, a.radius)
     except UserError as exc:
         print(f"agreement: error: {exc}", file=sys.stderr)
         return 2

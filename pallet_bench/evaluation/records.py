@@ -3,11 +3,13 @@ detection and tracking metrics (which read it), the `--detections` JSONL and the
 All poses are in the sensor frame of that frame."""
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..detection import Detection
+from ..errors import DatasetError, UserError
 from ..scan import GroundTruth
 
 
@@ -46,3 +48,31 @@ class SequenceLog:
     truth: GroundTruth
     frames: list[FrameRecord] = field(default_factory=list)
     meta: dict = field(default_factory=dict)
+
+
+def read_detections(path: str) -> dict[str, list[list[Detection]]]:
+    """Per sequence, per frame (in frame order), the detections of a `--detections` JSONL
+    (what `runner.jsonl_line` writes), read back for the benchmark tools."""
+    out: dict[str, dict[int, list[Detection]]] = {}
+    try:
+        fh = open(path, encoding="utf-8")
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read: {exc.strerror}") from None
+    with fh:
+        for n, line in enumerate(fh, 1):
+            if not line.strip():
+                continue
+            try:
+                rec = json.loads(line)
+                dets = [Detection(float(d["score"]), float(d["x"]), float(d["y"]),
+                                  None if d.get("yaw") is None else float(d["yaw"]))
+                        for d in rec["detections"]]
+                out.setdefault(str(rec["sequence"]), {})[int(rec["frame"])] = dets
+            except (ValueError, KeyError, TypeError) as exc:
+                raise DatasetError(f"{path}: line {n}: not a --detections record ({type(exc).__name__}: {exc})") from None
+    frames = {}
+    for name, by_index in out.items():
+        if sorted(by_index) != list(range(len(by_index))):
+            raise DatasetError(f"{path}: sequence {name}: frames are not 0..{len(by_index) - 1}")
+        frames[name] = [by_index[i] for i in range(len(by_index))]
+    return frames
