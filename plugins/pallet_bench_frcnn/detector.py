@@ -15,7 +15,7 @@ from pallet_bench.segments import inner_row_cost
 
 from . import weights as wfile
 from .config import Arch, FrcnnConfig
-from .pose import fit_face, points_in_box
+from .pose import fit_face, in_box, points_in_box
 
 log = logging.getLogger("pallet_bench.frcnn")
 
@@ -139,16 +139,15 @@ class FrcnnDetector:
         if hyps:
             rc = self.grid.to_pixel(np.array([(h.x, h.y) for h in hyps], np.float64))
             hs = np.array([h.score for h in hyps])
-        faces, pad = [], self.config.pose_box_pad_px
-        for x0, y0, x1, y1 in boxes:
+        faces = []
+        for box in boxes:
             face = None
             if hyps:
-                inside = np.flatnonzero((rc[:, 1] >= x0 - pad) & (rc[:, 1] <= x1 + pad)
-                                        & (rc[:, 0] >= y0 - pad) & (rc[:, 0] <= y1 + pad))
+                inside = np.flatnonzero(in_box(rc, box, self.config.pose_box_pad_px))
                 if inside.size:
                     h = hyps[inside[np.argmax(hs[inside])]]
                     face = (h.x, h.y, h.yaw)
-            faces.append(face if face is not None else fit_face(points_in_box(points, self.grid, (x0, y0, x1, y1))))
+            faces.append(face if face is not None else fit_face(points_in_box(points, self.grid, box)))
         return faces
 
     def detect_timed(self, scan: Scan) -> tuple[list[Detection], dict[str, float]]:

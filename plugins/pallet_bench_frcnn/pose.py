@@ -18,15 +18,18 @@ _BLOCKS = FACE_800.block_intervals()          # (3, 2) along the face, centred
 _SHIFTS = np.arange(-0.2, 0.2001, 0.0025)      # candidate centre offsets along the line
 
 
+def in_box(rc: np.ndarray, box, pad_px: float) -> np.ndarray:
+    """(M,) bool: pixel positions rc (M, 2) [row, col] inside `box` [x0, y0, x1, y1] grown by pad_px."""
+    x0, y0, x1, y1 = box
+    return ((rc[:, 1] >= x0 - pad_px) & (rc[:, 1] <= x1 + pad_px)
+            & (rc[:, 0] >= y0 - pad_px) & (rc[:, 0] <= y1 + pad_px))
+
+
 def points_in_box(points: np.ndarray, grid: Grid, box, pad_px: float = 2.0) -> np.ndarray:
     """The scan points (M, 2) whose pixel falls inside `box` [x0, y0, x1, y1] (+ pad)."""
     if len(points) == 0:
         return points
-    rc = grid.to_pixel(points)
-    x0, y0, x1, y1 = box
-    inside = ((rc[:, 1] >= x0 - pad_px) & (rc[:, 1] <= x1 + pad_px)
-              & (rc[:, 0] >= y0 - pad_px) & (rc[:, 0] <= y1 + pad_px))
-    return points[inside]
+    return points[in_box(grid.to_pixel(points), box, pad_px)]
 
 
 def _line_through(p: np.ndarray, q: np.ndarray):
