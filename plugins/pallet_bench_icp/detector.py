@@ -19,7 +19,6 @@ Steps per scan (docs/detectors.md):
 """
 from __future__ import annotations
 
-import itertools
 import math
 import os
 from dataclasses import dataclass
@@ -30,7 +29,7 @@ from pallet_bench.detection import Detection
 from pallet_bench.errors import require
 from pallet_bench.pallet import BLOCK_DEPTH, FACE_800, PALLET_LENGTH, PALLET_WIDTH, block_rectangles
 from pallet_bench.scan import Scan
-from pallet_bench.segments import (block_pair_proposals, block_runs, breakpoints, face_beams, face_regions,
+from pallet_bench.segments import (block_pair_proposals, block_runs, breakpoint_array, face_beams, face_regions,
                                    inner_row_cost)
 
 DEFAULT_THRESHOLD = 0.5
@@ -274,11 +273,10 @@ class ICPDetector:
     def _proposals(self, beams: _Beams):
         cfg = self.config
         centres = self._centres
-        ranges = breakpoints(beams.xy, beams.inc, cfg.jump_min, cfg.jump_ratio)
-        if not ranges:
+        se = breakpoint_array(beams.xy, beams.inc, cfg.jump_min, cfg.jump_ratio)
+        if not len(se):
             return block_pair_proposals(np.zeros((0, 2)), centres, cfg.spacing_tol, cfg.max_view_deg)
-        se = np.fromiter(itertools.chain.from_iterable(ranges), np.intp, 2 * len(ranges))   # (np.array: 2x slower)
-        start, stop = se[0::2], se[1::2]
+        start, stop = se[:, 0], se[:, 1]
         ext = np.hypot(*(beams.xy[stop - 1] - beams.xy[start]).T)
         keep = (ext >= cfg.block_min) & (ext <= self._longest) & (stop - start >= 2)
         # the point nearest the sensor is on the face line whether a block is seen square on
