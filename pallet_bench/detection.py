@@ -8,11 +8,14 @@ the face, towards the sensor side) in radians, or None where the detector cannot
 from __future__ import annotations
 
 import dataclasses
+import numbers
 import tomllib
 import typing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Protocol, runtime_checkable
+
+import numpy as np
 
 from .errors import ConfigError
 from .scan import Scan
@@ -81,12 +84,12 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
         origin = typing.get_origin(tp)
     if origin in (tuple, list):
         inner = (typing.get_args(tp) or (float,))[0]
+        if not isinstance(value, (str, list, tuple)):
+            raise ConfigError(f"setting {key} = {value!r}: expected a list")
         items = value.split(",") if isinstance(value, str) else list(value)
         return (tuple if origin is tuple else list)(_coerce(v, inner, key) for v in items)
     if not isinstance(value, str):
-        if tp is float and isinstance(value, int):
-            return float(value)
-        return value
+        return _check_typed(value, tp, key)
     try:
         if tp is bool:
             if value.lower() in ("1", "true", "yes", "on"):
@@ -95,10 +98,29 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
                 return False
             raise ValueError(value)
         if tp in (int, float):
-            return tp(value)
+            out = tp(value)
+            if out != out:   # NaN passes every bound a config checks; no setting means it
+                raise ConfigError(f"--set {key}={value}: expected a number, not NaN")
+            return out
     except ValueError:
         raise ConfigError(f"--set {key}={value}: expected {getattr(tp, '__name__', tp)}") from None
     return value
+
+
+def _check_typed(value: Any, tp: Any, key: str) -> Any:
+    """A typed value (TOML, Python) for a bool/int/float/str field: converted when lossless,
+    else a ConfigError, so a wrong type never reaches a detector's frame loop."""
+    if tp not in (bool, int, float, str):
+        return value
+    flag = isinstance(value, (bool, np.bool_))
+    number = isinstance(value, numbers.Real) and not flag
+    ok = {bool: flag, str: isinstance(value, str), float: number,
+          int: number and (isinstance(value, numbers.Integral) or float(value).is_integer())}[tp]
+    if not ok:
+        raise ConfigError(f"setting {key} = {value!r}: expected {tp.__name__}")
+    if tp is float and value != value:
+        raise ConfigError(f"setting {key} = nan: expected a number, not NaN")
+    return tp(value)
 
 
 def make_config(config_class: type, overrides: dict[str, Any]) -> Any:
@@ -131,7 +153,12 @@ def parse_settings(pairs: list[str] | None, toml_file: str | None = None) -> dic
             raise ConfigError(f"{toml_file}: no such configuration file") from None
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise ConfigError(f"{toml_file}: not valid TOML: {exc}") from None
-        out.update(data.get("detector", data))
+        except OSError as exc:   # a folder, no permission
+            raise ConfigError(f"{toml_file}: cannot read the configuration file: {exc.strerror}") from None
+        table = data.get("detector", data)
+        if not isinstance(table, dict):
+            raise ConfigError(f"{toml_file}: 'detector' must be a table of settings, got {table!r}")
+        out.update(table)
     for pair in pairs or []:
         if "=" not in pair:
             raise ConfigError(f"--set {pair}: expected key=value")

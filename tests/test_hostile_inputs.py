@@ -1,0 +1,71 @@
+"""A hostile user's inputs (wrong options, broken files, odd scans): each gives exit 2 and
+one line on stderr, or is counted and skipped where the docs promise that; never a
+traceback (exit 1, "internal error"), and nothing already written is lost."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pallet_bench.sources.npz import write_npz
+
+
+def one_error_line(err: str, command: str, expected: str) -> None:
+    assert err.count("\n") == 1 and err.startswith(f"pallet-bench {command}: error: "), err
+    assert expected in err, err
+
+
+def static_npz(path, T=6, N=181, **extra):
+    """A small valid sequence: a wall 3 m ahead."""
+    arrays = {"ranges": np.full((T, N), 3.0, np.float32), "angle_min": np.float64(-np.pi / 2),
+              "angle_increment": np.float64(np.pi / (N - 1)), "stamps": np.arange(T, dtype=np.float64) * 0.1}
+    arrays.update(extra)
+    return write_npz(path, arrays)
+
+
+# -- detector settings from --set and --config -------------------------------------------
+
+@pytest.mark.parametrize("toml, expected", [
+    ("max_range = true\n", "setting max_range = True: expected float"),
+    ("max_range = [1, 2]\n", "setting max_range = [1, 2]: expected float"),
+    ("max_range = {a = 1}\n", "expected float"),
+    ("max_range = nan\n", "setting max_range = nan: expected a number, not NaN"),
+    ("samples = 2.5\n", "setting samples = 2.5: expected int"),
+    ("samples = true\n", "setting samples = True: expected int"),
+    ("faces = 5\n", "setting faces = 5: expected a list"),
+    ('detector = "lines"\n', "'detector' must be a table of settings"),
+])
+def test_config_value_of_the_wrong_type(cli, tmp_path, toml, expected):
+    (tmp_path / "c.toml").write_text(toml)
+    static_npz(tmp_path / "s.npz")
+    code, _, err = cli("run", "--detector", "lines", "--dataset", f"npz:{tmp_path}/s.npz", "--quiet",
+                       "--json", tmp_path / "o.json", "--config", tmp_path / "c.toml")
+    assert code == 2
+    one_error_line(err, "run", expected)
+    assert not (tmp_path / "o.json").exists()
+
+
+def test_config_typed_values_that_fit_still_work():
+    from pallet_bench.detection import make_config, parse_settings
+    from pallet_bench.tracking import TrackerConfig
+
+    cfg = make_config(TrackerConfig, {"window": 8.0, "gate_chi2": 9, "pos_std": np.float64(0.2)})
+    assert (cfg.window, cfg.gate_chi2, cfg.pos_std) == (8, 9.0, 0.2) and isinstance(cfg.window, int)
+    assert parse_settings(["a=1"]) == {"a": "1"}
+
+
+def test_config_file_is_a_folder(cli, tmp_path):
+    static_npz(tmp_path / "s.npz")
+    code, _, err = cli("run", "--dataset", f"npz:{tmp_path}/s.npz", "--quiet", "--json", tmp_path / "o.json",
+                       "--config", tmp_path)
+    assert code == 2
+    one_error_line(err, "run", "cannot read the configuration file: Is a directory")
+
+
+@pytest.mark.parametrize("flag", ["--set", "--track"])
+def test_nan_setting(cli, tmp_path, flag):
+    static_npz(tmp_path / "s.npz")
+    key = "max_range" if flag == "--set" else "gate_chi2"
+    code, _, err = cli("run", "--dataset", f"npz:{tmp_path}/s.npz", "--quiet", "--json", tmp_path / "o.json",
+                       flag, f"{key}=nan")
+    assert code == 2
+    one_error_line(err, "run", f"{flag} {key}=nan: expected a number, not NaN")
