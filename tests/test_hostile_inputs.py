@@ -69,3 +69,41 @@ def test_nan_setting(cli, tmp_path, flag):
                        flag, f"{key}=nan")
     assert code == 2
     one_error_line(err, "run", f"{flag} {key}=nan: expected a number, not NaN")
+
+
+# -- output paths ------------------------------------------------------------------------
+
+@pytest.mark.parametrize("argv", [
+    ["run", "--quiet", "--json", "-"],
+    ["run", "--quiet", "--json", "{tmp}/o.json", "--detections", "-"],
+    ["inspect", "--json", "-"],
+    ["record", "--out", "-"],
+])
+def test_dash_is_not_a_file_name(cli, tmp_path, monkeypatch, argv):
+    monkeypatch.chdir(tmp_path)   # a file named '-' would land here
+    static_npz(tmp_path / "s.npz")
+    argv = [a.format(tmp=tmp_path) for a in argv]
+    spec = f"npz:{tmp_path}/s.npz"
+    argv = argv[:1] + ([spec] if argv[0] == "inspect" else ["--dataset", spec]) + argv[1:]
+    code, _, err = cli(*argv)
+    assert code == 2
+    one_error_line(err, argv[0], "'-': output to stdout is not supported here; give a file name")
+    assert not (tmp_path / "-").exists() and not (tmp_path / "o.json").exists()
+
+
+def test_output_in_a_folder_that_takes_no_files(cli, tmp_path):
+    """/proc takes no new files even for root, whom os.access always answers yes: the
+    check is made before the run, not after it (where the results would be lost)."""
+    static_npz(tmp_path / "s.npz")
+    code, out, err = cli("run", "--dataset", f"npz:{tmp_path}/s.npz", "--quiet", "--json", "/proc/o.json")
+    assert code == 2
+    one_error_line(err, "run", "/proc/o.json: not writable")
+    assert "pallet-bench results" not in out   # nothing ran
+
+
+def test_average_frames_longer_than_every_sequence(cli, tmp_path):
+    static_npz(tmp_path / "s.npz", T=6)
+    code, _, err = cli("run", "--dataset", f"npz:{tmp_path}/s.npz", "--quiet", "--json", tmp_path / "o.json",
+                       "--average-frames", "100")
+    assert code == 2
+    one_error_line(err, "run", "--average-frames 100 leaves no frame (the longest sequence has 6)")

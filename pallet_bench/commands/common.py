@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 from pathlib import Path
 
 from ..errors import UserError
@@ -25,6 +26,8 @@ def add_detector_settings(p) -> None:
 
 def check_writable(path: str | os.PathLike) -> Path:
     """Fail early, before a long run, when an output path cannot be written."""
+    if str(path) == "-":   # not stdout: the tables and progress go there
+        raise UserError("'-': output to stdout is not supported here; give a file name")
     path = Path(path)
     parent = path.parent if str(path.parent) else Path(".")
     try:
@@ -35,6 +38,10 @@ def check_writable(path: str | os.PathLike) -> Path:
         raise UserError(f"{path}: is a folder, expected a file name")
     if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
         raise UserError(f"{path}: not writable")
+    try:   # os.access says yes to root on any folder (e.g. /proc); a real file says the truth
+        tempfile.TemporaryFile(dir=parent).close()
+    except OSError as exc:
+        raise UserError(f"{path}: not writable: {exc.strerror}") from None
     return path
 
 

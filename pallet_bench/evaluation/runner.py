@@ -241,8 +241,13 @@ def load_sequences(dataset: str, seed: int = 0, k: int = 1) -> tuple[list[ScanSe
     source = open_dataset(dataset, seed=seed)
     if not source.finite:
         raise DatasetError(f"{dataset}: a live source; use `pallet-bench live` for it")
-    sequences = [average_frames(s, k) for s in source.sequences()]
+    raw = list(source.sequences())
+    sequences = [average_frames(s, k) for s in raw]
     if not any(len(s) for s in sequences):
+        longest = max((len(s) for s in raw), default=0)
+        if k > 1 and longest:
+            raise DatasetError(f"{dataset}: --average-frames {k} leaves no frame "
+                               f"(the longest sequence has {longest})")
         raise DatasetError(f"{dataset}: no frames to run on")
     loaded = (sequences, frames_hash(sequences))
     if _KEEP_LOADED:
