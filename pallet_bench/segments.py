@@ -36,23 +36,22 @@ def breakpoint_array(xy: np.ndarray, angle_increment: float, jump_min: float = 0
 def _cluster_bounds(xy: np.ndarray, angle_increment: float, jump_min: float,
                     jump_ratio: float) -> tuple[np.ndarray, np.ndarray]:
     """`breakpoints`' cluster starts and stops, as two index arrays."""
-    none = np.zeros(0, np.intp)
     if xy.shape[0] == 0:
+        none = np.zeros(0, np.intp)
         return none, none
-    valid = np.isfinite(xy[:, 0])
-    if not valid.any():
-        return none, none
-    r = np.hypot(xy[:, 0], xy[:, 1])
-    step = xy[1:] - xy[:-1]
-    step = np.hypot(step[:, 0], step[:, 1])
+    x, y = xy[:, 0], xy[:, 1]
+    valid = np.isfinite(x)
+    r = np.hypot(x, y)
+    step = np.hypot(x[1:] - x[:-1], y[1:] - y[:-1])
     allowed = np.maximum(jump_min, jump_ratio * np.fmin(r[:-1], r[1:]) * angle_increment)
-    joined = valid[:-1] & valid[1:] & (step <= allowed)   # NaN steps compare False
+    # a link to or from a no-return beam has a NaN step, and NaN compares False: such a
+    # link is broken without testing `valid` on both sides (no valid beam at all: no clusters)
+    broken = ~(step <= allowed)
     # cluster starts: a valid beam whose link to the previous beam is broken
     start = valid.copy()
-    start[1:] &= ~joined
-    stop = valid.copy()
-    stop[:-1] &= ~joined
-    return start.nonzero()[0], stop.nonzero()[0] + 1       # (np.flatnonzero's Python layer costs more)
+    start[1:] &= broken
+    valid[:-1] &= broken                                    # now the cluster stops
+    return start.nonzero()[0], valid.nonzero()[0] + 1       # (np.flatnonzero's Python layer costs more)
 
 
 @dataclass(frozen=True)
@@ -184,8 +183,17 @@ def summarize_clusters(xy: np.ndarray, ranges: list[tuple[int, int]] | np.ndarra
     filled.cumsum(axis=0, out=csum[1:])
     count = stop - start
     centroid = (csum[stop] - csum[start]) / count[:, None]
+    return Clusters(start, stop, count, centroid, xy[start], xy[stop - 1], xy[nearest_index(xy, se)])
+
+
+def nearest_index(xy: np.ndarray, se: np.ndarray) -> np.ndarray:
+    """The beam (K,) of each cluster's point nearest the sensor (`Clusters.nearest`; the
+    first such beam on a tie), for clusters given as `breakpoint_array`'s non-empty (K, 2)
+    [start, stop) rows (every point of a cluster valid)."""
+    start, stop = se[:, 0], se[:, 1]
+    # (no-return beams lie only in the gaps between clusters: their NaN ranges reach
+    # neither a cluster's minimum nor the comparison below, where the gaps' level is NaN)
     r = np.hypot(xy[:, 0], xy[:, 1])
-    r[~np.isfinite(r)] = np.inf
     # argmin per cluster, vectorised: the minimum range of each [start, stop) ...
     bounds = se.ravel()              # start0, stop0, start1, ...: clusters and the gaps between
     rmin = np.minimum.reduceat(r, bounds[:-1] if bounds[-1] == len(r) else bounds)[::2]
@@ -194,8 +202,7 @@ def summarize_clusters(xy: np.ndarray, ranges: list[tuple[int, int]] | np.ndarra
     level = np.full(2 * len(start) - 1, np.nan)
     level[::2] = rmin
     at_min = start[0] + (r[start[0]:stop[-1]] == level.repeat(bounds[1:] - bounds[:-1])).nonzero()[0]
-    nearest_idx = at_min[at_min.searchsorted(start)]
-    return Clusters(start, stop, count, centroid, xy[start], xy[stop - 1], xy[nearest_idx])
+    return at_min[at_min.searchsorted(start)]
 
 
 def _ranges_concat(start: np.ndarray, stop: np.ndarray) -> np.ndarray:
@@ -224,6 +231,18 @@ class FaceBeams:
     dr: np.ndarray
 
 
+_NEG_X = np.array([-1.0, 1.0])          # (x, y) -> (-x, y): with a column swap, a quarter turn
+_NEG_X.flags.writeable = False
+
+
+@functools.lru_cache(maxsize=8)
+def _both_ways(half_width: float) -> np.ndarray:
+    """(2, 1, 1) -half_width and +half_width, read-only (one array per caller's width)."""
+    out = np.array([[[-half_width]], [[half_width]]])
+    out.flags.writeable = False
+    return out
+
+
 def face_beams(beams, c: np.ndarray, d: np.ndarray, half_width: float, samples: int) -> FaceBeams:
     """Sample at most `samples` beams, evenly, over each face's span (centre `c` (P, 2),
     unit direction `d` (P, 2), +-`half_width` along it): statistics need no more. `beams`
@@ -233,10 +252,10 @@ def face_beams(beams, c: np.ndarray, d: np.ndarray, half_width: float, samples: 
     dx, dy, cx, cy = d[:, :1], d[:, 1:], c[:, :1], c[:, 1:]
     cn = dx * cy - dy * cx                              # (n . c) for n = (-dy, dx)
     flip = np.where(cn > 0, -1.0, 1.0)                  # the normal points towards the sensor
-    n = np.concatenate([-dy * flip, dx * flip], axis=1)
+    n = d[:, ::-1] * (flip * _NEG_X)                    # (-dy, dx) * flip in one product
     cn = -np.abs(cn)
     cd = dx * cx + dy * cy
-    ends = c + np.array([[[-half_width]], [[half_width]]]) * d     # (2, P, 2): both ends
+    ends = c + _both_ways(half_width) * d                # (2, P, 2): both ends
     ia = (np.arctan2(ends[..., 1], ends[..., 0]) - beams.angle_min) / beams.inc
     i0 = np.floor(np.minimum(ia[0], ia[1])).astype(int)
     i1 = np.ceil(np.maximum(ia[0], ia[1])).astype(int)
@@ -244,7 +263,7 @@ def face_beams(beams, c: np.ndarray, d: np.ndarray, half_width: float, samples: 
     # (np.minimum/np.maximum: np.clip's Python layers cost more than the arithmetic here)
     i0 = np.minimum(np.maximum(i0, 0), beams.n - 1)
     span = np.minimum(np.maximum(i1, 0), beams.n - 1) - i0
-    S = int(min(samples, span.max(initial=0) + 1))
+    S = int(min(samples, np.maximum.reduce(span, initial=0) + 1))
     # (P, S) arrays updated in place where the formula allows: fewer fresh allocations,
     # which glibc keeps returning to the system and faulting back in
     idx = (np.arange(S) * (span[:, None] / max(S - 1, 1))).astype(int)
@@ -282,23 +301,41 @@ def block_pair_proposals(anchors: np.ndarray, centres: np.ndarray, spacing_tol: 
     K = len(anchors)
     ax, ay = anchors[:, 0], anchors[:, 1]
     dx, dy = ax[None, :] - ax[:, None], ay[None, :] - ay[:, None]     # [i, j]: anchors[j] - anchors[i]
-    i, j = ((dx * dx + dy * dy < (reach * (1 + 1e-6)) ** 2) & (np.arange(K)[:, None] < np.arange(K))).nonzero()
-    diff = np.stack([dx[i, j], dy[i, j]], axis=1)
-    dist = np.hypot(diff[:, 0], diff[:, 1])
+    d2 = dx * dx
+    d2 += dy * dy
+    i, j = ((d2 < (reach * (1 + 1e-6)) ** 2) & _upper(K)).nonzero()
+    ex, ey = dx[i, j], dy[i, j]
+    dist = np.hypot(ex, ey)
     near = (dist < reach).nonzero()[0]            # indices: cheaper than four boolean gathers
-    i, j, diff, dist = i[near], j[near], diff[near], dist[near]
+    i, j, ex, ey, dist = i[near], j[near], ex[near], ey[near], dist[near]
     # every pair of blocks a < b at once (rows in the order a, then b), not a loop over them
-    B = len(centres)
-    a, b = np.array([(a, b) for a in range(B) for b in range(a + 1, B)], dtype=int).reshape(-1, 2).T
+    a, b = _block_pairs(len(centres))
     pair, k = (np.abs(dist[None, :] - (centres[b] - centres[a])[:, None]) < spacing_tol).nonzero()
     if len(k) == 0:
         return none
-    d = diff[k] / dist[k, None]
+    diff = np.stack([ex[k], ey[k]], axis=1)
+    d = diff / dist[k, None]
     c = 0.5 * ((anchors[i[k]] - centres[a[pair], None] * d) + (anchors[j[k]] - centres[b[pair], None] * d))
     # pairs of clusters roughly along one ray make faces seen too obliquely to report
     cos_view = np.abs(c[:, 0] * d[:, 1] - c[:, 1] * d[:, 0]) / np.hypot(c[:, 0], c[:, 1])
     keep = cos_view >= np.cos(np.radians(max_view_deg))
     return c[keep], d[keep]
+
+
+@functools.lru_cache(maxsize=64)
+def _upper(K: int) -> np.ndarray:
+    """(K, K) True above the diagonal (pairs i < j), read-only: K repeats scan after scan."""
+    m = np.arange(K)[:, None] < np.arange(K)
+    m.flags.writeable = False
+    return m
+
+
+@functools.lru_cache(maxsize=16)
+def _block_pairs(B: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair of blocks a < b of a B-block face (rows in the order a, then b), read-only."""
+    a, b = np.array([(a, b) for a in range(B) for b in range(a + 1, B)], dtype=int).reshape(-1, 2).T
+    a.flags.writeable = b.flags.writeable = False
+    return a, b
 
 
 def face_regions(intervals: np.ndarray, margin: float, band: float) -> tuple[np.ndarray, np.ndarray]:
@@ -327,12 +364,19 @@ def block_runs(t: np.ndarray, on: np.ndarray, intervals: np.ndarray, reach: floa
     lo, hi = intervals[:, 0] - reach, intervals[:, 1] + reach
     sel = on[:, None, :] & (t[:, None, :] >= lo[None, :, None]) & (t[:, None, :] <= hi[None, :, None])
     tt = t[:, None, :]
-    span = np.where(sel, tt, -np.inf).max(axis=2) - np.where(sel, tt, np.inf).min(axis=2)
-    return np.where(sel.sum(axis=2) >= 2, span, np.nan)
+    span = np.maximum.reduce(np.where(sel, tt, -np.inf), axis=2) - np.minimum.reduce(np.where(sel, tt, np.inf), axis=2)
+    return np.where(np.add.reduce(sel, axis=2) >= 2, span, np.nan)
+
+
+def sort_by_x(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """x and y (M,) each of (M, 2) points, ordered by x: what `blocks_ahead` searches (a
+    detector that probes one scan twice sorts its points once)."""
+    order = points[:, 0].argsort()
+    return points[order, 0], points[order, 1]
 
 
 def blocks_ahead(points: np.ndarray, c: np.ndarray, d: np.ndarray, block_centres: np.ndarray,
-                 spacing: float, radius: float) -> np.ndarray:
+                 spacing: float, radius: float, by_x: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """How many (P,) of a face's blocks have a return `spacing` in front of them, towards
     the sensor: for P faces (centres c (P, 2), unit directions d (P, 2) along the face, blocks
     at `block_centres` (B,) along it) and the scan's valid `points` (M, 2), whether any
@@ -341,17 +385,18 @@ def blocks_ahead(points: np.ndarray, c: np.ndarray, d: np.ndarray, block_centres
 
     A pallet's front face has open floor in front of it (the forks come from there); a row
     of its inner blocks, or an 800 row of a pallet that shows the sensor its 1200 side,
-    has the next row of blocks one block spacing (0.53 m along the 1200 side) in front."""
+    has the next row of blocks one block spacing (0.53 m along the 1200 side) in front.
+    `by_x`: `sort_by_x(points)`, where the caller has it."""
     if len(c) == 0 or len(points) == 0:
         return np.zeros(len(c), int)
-    n = d[:, ::-1] * np.array([-1.0, 1.0])                          # (-dy, dx)
-    n = np.where(((n * c).sum(axis=1) > 0)[:, None], -n, n)        # towards the sensor
-    probes = c[:, None, :] + block_centres[None, :, None] * d[:, None, :] + spacing * n[:, None, :]
+    n = d[:, ::-1] * _NEG_X                                         # (-dy, dx)
+    n[np.add.reduce(n * c, axis=1) > 0] *= -1                       # towards the sensor
+    # the probes (P, B), x and y apart (a trailing axis of 2 makes numpy loop in steps of 2)
+    qx = (c[:, :1] + block_centres * d[:, :1] + spacing * n[:, :1]).ravel()
+    qy = (c[:, 1:] + block_centres * d[:, 1:] + spacing * n[:, 1:]).ravel()
     # each probe is compared only with the points in its strip of x +- radius (any point
     # will do, so the sort need not be stable)
-    order = points[:, 0].argsort()
-    px, py = points[order, 0], points[order, 1]
-    qx, qy = probes[..., 0].ravel(), probes[..., 1].ravel()
+    px, py = by_x if by_x is not None else sort_by_x(points)
     lo = px.searchsorted(qx - radius)
     hi = px.searchsorted(qx + radius, side="right")
     idx = _ranges_concat(lo, hi)
@@ -359,17 +404,18 @@ def blocks_ahead(points: np.ndarray, c: np.ndarray, d: np.ndarray, block_centres
     dx, dy = px[idx] - qx[owner], py[idx] - qy[owner]
     hit = np.zeros(len(qx), bool)
     hit[owner[dx * dx + dy * dy < radius * radius]] = True
-    return hit.reshape(probes.shape[:2]).sum(axis=1)
+    return np.add.reduce(hit.reshape(len(c), -1), axis=1)
 
 
 def inner_row_cost(points: np.ndarray, c: np.ndarray, d: np.ndarray, model: FaceModel,
-                   radius: float = 0.06) -> np.ndarray:
+                   radius: float = 0.06, by_x: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """The `ahead` evidence of P faces of `model` (P,) in [0, 1]: the share of the face's
     blocks beyond the first with a return one row of blocks (`model.row_spacing`) in front
     of them (`blocks_ahead`). One stray return is clutter; 0 for a pallet's front face, 1 for
-    an inner row of a pallet seen whole (e.g. of one that shows the sensor its other side)."""
+    an inner row of a pallet seen whole (e.g. of one that shows the sensor its other side).
+    `by_x`: `sort_by_x(points)`, where the caller has it."""
     centres = _block_centres(model)
-    n = blocks_ahead(points, c, d, centres, model.row_spacing, radius)
+    n = blocks_ahead(points, c, d, centres, model.row_spacing, radius, by_x)
     return np.maximum(n - 1, 0) / (len(centres) - 1)
 
 

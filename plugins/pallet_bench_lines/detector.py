@@ -38,7 +38,7 @@ from pallet_bench.segments import (
     face_beams,
     face_regions,
     inner_row_cost,
-    summarize_clusters,
+    nearest_index,
 )
 
 DEFAULT_THRESHOLD = 0.5
@@ -193,18 +193,17 @@ class LinesDetector:
     def _proposals(self, beams: "_Beams", model: FaceModel):
         cfg = self.config
         _, _, centres, widths = _block_bounds(model)
-        cl = beams.clusters
-        ext = cl.extent
+        ext, count, nearest = beams.extent, beams.count, beams.nearest
         # a block seen obliquely shows its front and one side: up to the block's diagonal
         longest = np.hypot(widths.max(), BLOCK_DEPTH) + cfg.block_slack
-        keep = (ext >= cfg.block_min) & (ext <= longest) & (cl.count >= 2)
+        keep = (ext >= cfg.block_min) & (ext <= longest) & (count >= 2)
         if cfg.long_clusters:
             # a block joined to a surface behind it (deck boards seen at scan height, a wall):
             # its corner nearest the sensor still marks the face line
-            keep |= (ext > longest) & (cl.count >= 2)
+            keep |= (ext > longest) & (count >= 2)
         # the point nearest the sensor lies on the face line whether a block is seen square
         # on or obliquely (then its side shows too, and the centroid moves off the face)
-        return block_pair_proposals(cl.nearest[keep], centres, cfg.spacing_tol, cfg.max_view_deg)
+        return block_pair_proposals(nearest[keep], centres, cfg.spacing_tol, cfg.max_view_deg)
 
     # -- the beam-by-beam model check, vectorised over P proposals ---------------------------
     def _check(self, beams: "_Beams", model: FaceModel, c: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -229,7 +228,14 @@ class LinesDetector:
         # the face line (dr * denom, not dr * -denom: the sign spares a pass over the beams)
         rise = dr * denom
         on = np.abs(dr) < cfg.line_tol
-        state = np.where(on, 0, np.where(dr < 0, 1, np.where((rise < -cfg.line_tol) & (rise > -1.25), 3, 2)))
+        # the state as int8 arithmetic, cheaper than three nested np.where: not on the line,
+        # 2 - (in front, dr <= -line_tol) + (within the depth); a judged beam (denom <= -0.1)
+        # in front has rise > 0, so at most one of the two applies, and the states are those
+        # above; on the not-judged ones (region 0, no sum reads its cells) it stays in 0..3
+        state = ((rise < -cfg.line_tol) & (rise > -1.25)).view(np.int8)
+        state -= (dr <= -cfg.line_tol).view(np.int8)
+        state += 2
+        state *= (~on).view(np.int8)
         edges, codes4, nreg = _regions(model, cfg.edge_margin)
         cells = nreg * 4
         # the cell: region * 4 (the cell of state 0), 0 (not judged) for grazing rays and
@@ -253,8 +259,10 @@ class LinesDetector:
         B = len(model.blocks)
         on_j, vis_j, behind_j = S[:B], S[B:2 * B], S[2 * B:3 * B]             # (B, P)
         judged, no, open_behind, open_body, front, beyond_on, beyond_all, on_blk, vis_blk = S[3 * B:]
+        # (ufunc reductions here and below, not the ndarray methods: their Python layer costs
+        # more than these small sums)
         # a block hidden behind something (beams stopping in front) is unknown, not missing
-        nseen = ((vis_j > 0) & (on_j >= np.maximum(1, 0.5 * vis_j))).sum(axis=0)
+        nseen = np.add.reduce((vis_j > 0) & (on_j >= np.maximum(1, 0.5 * vis_j)), axis=0)
         # seen nearly edge-on, rows of blocks of other things mimic a face (and PDT's labels
         # stop at ~70 deg): a view angle above view_soft_deg costs, above max_view_deg rules out
         view = np.degrees(np.arccos(np.minimum(-cn / np.hypot(c[:, 0], c[:, 1]), 1.0)))
@@ -270,12 +278,12 @@ class LinesDetector:
         feats[:, 6] = np.maximum(view - cfg.view_soft_deg, 0.0) / 10.0
         # a block whose beams pass behind the face line is contradicted (something else, or
         # the face placed one block off), not merely unseen: hidden blocks stop beams in front
-        feats[:, 7] = ((behind_j > on_j) & (behind_j >= 2)).sum(axis=0)   # absent
+        feats[:, 7] = np.add.reduce((behind_j > on_j) & (behind_j >= 2), axis=0)   # absent
         # the pallet's body behind the face: opening beams that end within its depth (the inner
         # blocks, seen through the openings when the face is oblique) vs. a row of boxes or
         # posts with open space or a far wall behind its gaps
         feats[:, 8] = open_body / np.maximum(no, 1)            # inner
-        ok = possible & (nseen >= cfg.min_blocks) & (no > 0) & np.isfinite(feats).all(axis=1) \
+        ok = possible & (nseen >= cfg.min_blocks) & (no > 0) & np.logical_and.reduce(np.isfinite(feats), axis=1) \
             & (view <= cfg.max_view_deg)
         return feats, ok
 
@@ -311,8 +319,8 @@ class LinesDetector:
         width, clean = block_widths(w.real, on, behind, iv, 0.5 * model.opening - 0.02)
         err = width[None] - _profiles(model, cfg.alike_block)[:, None, :]          # (2, K, B)
         err = np.where(err < 0, np.where(clean, -err, 0.0), err)   # narrow counts only when clean
-        miss = np.fmax(err - cfg.width_tol, 0.0).sum(axis=2)   # fmax: NaN (a block not measured) costs 0
-        return miss.min(axis=0) / 0.01
+        miss = np.add.reduce(np.fmax(err - cfg.width_tol, 0.0), axis=2)   # fmax: NaN (a block not measured) costs 0
+        return np.minimum.reduce(miss, axis=0) / 0.01
 
     # -- refinement: robust line through the block returns, centre from the block edges ------
     def _refine(self, beams: "_Beams", model: FaceModel, c: np.ndarray, d: np.ndarray):
@@ -330,13 +338,13 @@ class LinesDetector:
         w = (z - cz[:, None]) * np.conj(u)[:, None]         # face coordinates (along, off the line)
         on = (np.abs(w.imag) < cfg.line_tol) & valid[:, None]
         near = on & (_near_edges(model).searchsorted(w.real) & 1).astype(bool)   # odd: within 3 cm of a block
-        valid &= near.sum(axis=1) >= 3
+        valid &= np.add.reduce(near, axis=1) >= 3
         pts = np.where(near, z, 0.0)
         wt = near.astype(float)
         for step in range(3):
-            p0 = (pts * wt).sum(axis=1) / np.maximum(wt.sum(axis=1), 1e-9)
+            p0 = np.add.reduce(pts * wt, axis=1) / np.maximum(np.add.reduce(wt, axis=1), 1e-9)
             q = pts - p0[:, None]            # off the blocks: weight 0, and masked below
-            s = (wt * q * q).sum(axis=1)
+            s = np.add.reduce(wt * q * q, axis=1)
             u2 = np.exp(0.5j * np.arctan2(s.imag, s.real))      # (np.angle, without its Python layer)
             if step < 2:                     # (the last round's weights would go unused)
                 resid = np.abs((q * np.conj(u2)[:, None]).imag)
@@ -347,14 +355,14 @@ class LinesDetector:
         tp = np.where(on, ((z - c2[:, None]) * np.conj(u2)[:, None]).real, np.nan)[:, None, :]
         lo_reach, hi_reach, centres, wb = _block_bounds(model)
         sel = (tp >= lo_reach) & (tp <= hi_reach)          # (K, B, W)
-        lo = np.where(sel, tp, np.inf).min(axis=2)
-        hi = np.where(sel, tp, -np.inf).max(axis=2)
+        lo = np.minimum.reduce(np.where(sel, tp, np.inf), axis=2)
+        hi = np.maximum.reduce(np.where(sel, tp, -np.inf), axis=2)
         # an edge that meets the field of view, runs into another surface, or is hidden
         # does not tell where the block ends
         at_fov_edge = (beam == 0) | (beam == beams.n - 1)
-        clean = ((sel.sum(axis=2) >= 2) & (hi - lo <= wb + 0.03) & (hi - lo >= 0.6 * wb)
-                 & ~(sel & at_fov_edge[:, None, :]).any(axis=2))
-        shift = np.where(clean, 0.5 * (lo + hi) - centres, 0.0).sum(axis=1) / np.maximum(clean.sum(axis=1), 1)
+        clean = ((np.add.reduce(sel, axis=2) >= 2) & (hi - lo <= wb + 0.03) & (hi - lo >= 0.6 * wb)
+                 & ~np.logical_or.reduce(sel & at_fov_edge[:, None, :], axis=2))
+        shift = np.add.reduce(np.where(clean, 0.5 * (lo + hi) - centres, 0.0), axis=1) / np.maximum(np.add.reduce(clean, axis=1), 1)
         c2 = c2 + shift * u2
         valid &= np.isfinite(c2)
         # complex (K,) as (K, 2) rows x, y: the same numbers, without two stacks
@@ -422,11 +430,11 @@ def block_widths(t: np.ndarray, on: np.ndarray, behind: np.ndarray, intervals: n
     tt, on3 = t[:, None, :], on[:, None, :]
     lo, hi = intervals[None, :, :1], intervals[None, :, 1:]
     seed = on3 & (tt >= lo) & (tt <= hi)                 # (K, B, W)
-    first = np.where(seed, run, W + 1).min(axis=2, keepdims=True)        # run ids are <= W
-    last = np.where(seed, run, -1).max(axis=2, keepdims=True)
+    first = np.minimum.reduce(np.where(seed, run, W + 1), axis=2, keepdims=True)        # run ids are <= W
+    last = np.maximum.reduce(np.where(seed, run, -1), axis=2, keepdims=True)
     member = on3 & (run >= first) & (run <= last) & (tt >= lo - reach) & (tt <= hi + reach)
-    count = member.sum(axis=2)
-    width = np.where(member, tt, -np.inf).max(axis=2) - np.where(member, tt, np.inf).min(axis=2)
+    count = np.add.reduce(member, axis=2)
+    width = np.maximum.reduce(np.where(member, tt, -np.inf), axis=2) - np.minimum.reduce(np.where(member, tt, np.inf), axis=2)
     # the first and last member beam (argmax: the first True), W and -1 where there is none
     i_first = np.where(count > 0, member.argmax(axis=2), W)
     i_last = np.where(count > 0, W - 1 - member[:, :, ::-1].argmax(axis=2), -1)
@@ -467,7 +475,7 @@ def _window(beams: "_Beams", cz: np.ndarray, u: np.ndarray, half: float, most: i
     span = i1 - i0
     valid = (span >= 2) & (span <= beams.n // 2)
     span = np.where(valid, span, 0)
-    W = int(min(most, span.max(initial=0) + 1))
+    W = int(min(most, np.maximum.reduce(span, initial=0) + 1))
     if rows is not None:
         i0, span, valid = i0[rows], span[rows], valid[rows]
     return i0[:, None] + (np.arange(W) * (span[:, None] / max(W - 1, 1))).astype(int), valid
@@ -568,5 +576,15 @@ class _Beams:
         self.z = self.xy[:, 0] + 1j * self.xy[:, 1]     # the points as complex numbers x + iy
 
     def cluster(self, jump_min: float, jump_ratio: float) -> "_Beams":
-        self.clusters = summarize_clusters(self.xy, breakpoint_array(self.xy, self.inc, jump_min, jump_ratio))
+        """The breakpoint clusters' extents (first to last point), point counts and points
+        nearest the sensor (K,), (K,), (K, 2): `segments.Clusters`' numbers that the
+        proposals use, without its centroids."""
+        se = breakpoint_array(self.xy, self.inc, jump_min, jump_ratio)
+        start, stop = se[:, 0], se[:, 1]
+        self.count = stop - start
+        if len(se) == 0:
+            self.extent, self.nearest = np.zeros(0), np.zeros((0, 2))
+            return self
+        self.extent = np.hypot(*(self.xy[stop - 1] - self.xy[start]).T)
+        self.nearest = self.xy[nearest_index(self.xy, se)]
         return self
