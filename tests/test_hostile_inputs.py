@@ -107,3 +107,64 @@ def test_average_frames_longer_than_every_sequence(cli, tmp_path):
                        "--average-frames", "100")
     assert code == 2
     one_error_line(err, "run", "--average-frames 100 leaves no frame (the longest sequence has 6)")
+
+
+# -- npz files ---------------------------------------------------------------------------
+
+T, N = 6, 181
+
+
+@pytest.mark.parametrize("extra, expected", [
+    ({"gt_pallets": np.full((1, 3), np.nan)}, "array 'gt_pallets' has non-finite values"),
+    ({"gt_pallets": np.zeros((1, 3)), "gt_sensor_pose": np.full((T, 3), np.nan)},
+     "array 'gt_sensor_pose' has non-finite values"),
+    ({"gt_pallet_count": np.int64(-3)}, "gt_pallet_count=-3: expected >= 0"),
+    ({"range_max": np.float64(np.nan)}, "range_min=0.0, range_max=nan: expected 0 <= range_min < range_max"),
+    ({"range_max": np.float64(-1.0)}, "range_min=0.0, range_max=-1.0: expected 0 <= range_min < range_max"),
+    ({"range_min": np.float64(100.0)}, "array 'ranges' has no valid return in any frame (all NaN, inf or <= 0 or outside range_min=100.0"),
+    ({"angle_increment": np.float64(1.0)}, "angle_increment=1.0 with 181 beams spans 10313 degrees, more than a full turn"),
+    ({"stamps": np.zeros((T, 1))}, "array 'stamps' has shape (6, 1), expected (6,)"),
+    ({"flags": np.zeros((T, N), np.float32)}, "array 'flags' has dtype float32, expected unsigned integer"),
+    ({"gt_pallets": np.zeros((1, 3)), "gt_visible": np.ones((T, 1), np.int8)},
+     "array 'gt_visible' has dtype int8, expected bool"),
+])
+def test_npz_values_nothing_can_use(cli, tmp_path, extra, expected):
+    """Each of these ran before (NaN truth silently counted as missed pallets, a range_min
+    above every return gave 0 evaluated frames)."""
+    static_npz(tmp_path / "s.npz", T=T, N=N, **extra)
+    code, _, err = cli("inspect", f"npz:{tmp_path}/s.npz")
+    assert code == 2
+    one_error_line(err, "inspect", f"s.npz: {expected}")
+
+
+@pytest.mark.parametrize("cut", [0, 10, 100, 5000, -100, -22, -1])
+def test_truncated_npz(cli, tmp_path, cut):
+    good = static_npz(tmp_path / "good.npz").read_bytes()
+    (tmp_path / "cut.npz").write_bytes(good[:cut])
+    code, _, err = cli("inspect", f"npz:{tmp_path}/cut.npz")
+    assert code == 2
+    one_error_line(err, "inspect", "cut.npz: not a readable .npz file")
+
+
+def test_negative_angle_increment_is_the_same_scan(cli, tmp_path):
+    """A clockwise scan (negative increment) gives the points, and so the detections, of
+    the same scan counter-clockwise."""
+    from pallet_bench.sim.suites import load_suite
+
+    seq = next(iter(load_suite("smoke").generate(0)))
+    from pallet_bench.sources.npz import sequence_to_arrays
+
+    a = sequence_to_arrays(seq)
+    write_npz(tmp_path / "ccw" / "s.npz", a)
+    n = a["ranges"].shape[1]
+    a["angle_min"] = np.float64(a["angle_min"] + a["angle_increment"] * (n - 1))
+    a["angle_increment"] = -a["angle_increment"]
+    for k in ("ranges", "intensities", "flags"):
+        if k in a:
+            a[k] = a[k][:, ::-1].copy()
+    write_npz(tmp_path / "cw" / "s.npz", a)
+    for d in ("ccw", "cw"):
+        code, _, err = cli("run", "--dataset", f"npz:{tmp_path / d}/s.npz", "--quiet", "--json", tmp_path / f"{d}.json",
+                           "--detections", tmp_path / f"{d}.jsonl")
+        assert code == 0, err
+    assert (tmp_path / "cw.jsonl").read_text() == (tmp_path / "ccw.jsonl").read_text()

@@ -89,9 +89,10 @@ def _fail(path: Path, what: str) -> DatasetError:
 
 def _check(path: Path, name: str, arr: np.ndarray, dtype_kind: str, shape: tuple) -> np.ndarray:
     if arr.dtype.kind not in dtype_kind:
-        raise _fail(path, f"array '{name}' has dtype {arr.dtype}, expected {'float' if 'f' in dtype_kind else dtype_kind}")
+        want = {"f": "float", "u": "unsigned integer", "b": "bool", "iu": "integer"}.get(dtype_kind, dtype_kind)
+        raise _fail(path, f"array '{name}' has dtype {arr.dtype}, expected {want}")
     if len(shape) != arr.ndim or any(s is not None and s != d for s, d in zip(shape, arr.shape)):
-        want = "(" + ", ".join("?" if s is None else str(s) for s in shape) + ")"
+        want = "(" + ", ".join("?" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
         raise _fail(path, f"array '{name}' has shape {arr.shape}, expected {want}")
     return arr
 
@@ -120,16 +121,24 @@ def read_sequence(path: str | os.PathLike) -> ScanSequence:
     ainc = float(_check(path, "angle_increment", arrays["angle_increment"], "f", ()))
     if not np.isfinite(amin) or not np.isfinite(ainc) or ainc == 0:
         raise _fail(path, f"angle_min={amin}, angle_increment={ainc}: not a valid scan geometry")
+    if abs(ainc) * (N - 1) > 2 * np.pi * (1 + 1e-6):
+        raise _fail(path, f"angle_increment={ainc} with {N} beams spans "
+                          f"{np.degrees(abs(ainc) * (N - 1)):.0f} degrees, more than a full turn (radians, not degrees?)")
     stamps = _check(path, "stamps", arrays["stamps"], "f", (T,))
     if not np.all(np.isfinite(stamps)):
         raise _fail(path, "array 'stamps' has non-finite values")
     bad = np.nonzero(np.diff(stamps) <= 0)[0]
     if bad.size:
         raise _fail(path, f"array 'stamps' is not strictly increasing at frame {int(bad[0]) + 1}")
-    if not np.any(np.isfinite(ranges) & (ranges > 0)):
-        raise _fail(path, "array 'ranges' has no valid return in any frame (all NaN, inf or <= 0)")
     rmin = float(_check(path, "range_min", arrays["range_min"], "f", ())) if "range_min" in arrays else 0.0
     rmax = float(_check(path, "range_max", arrays["range_max"], "f", ())) if "range_max" in arrays else float("inf")
+    if not (np.isfinite(rmin) and rmin >= 0 and rmax > rmin):   # NaN fails every comparison
+        raise _fail(path, f"range_min={rmin}, range_max={rmax}: expected 0 <= range_min < range_max")
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(ranges) & (ranges > max(rmin, 0.0)) & (ranges < rmax)
+    if not np.any(valid):
+        bounds = "" if (rmin, rmax) == (0.0, float("inf")) else f" or outside range_min={rmin}, range_max={rmax}"
+        raise _fail(path, f"array 'ranges' has no valid return in any frame (all NaN, inf or <= 0{bounds})")
     inten = _check(path, "intensities", arrays["intensities"], "f", (T, N)) if "intensities" in arrays else None
     flags = _check(path, "flags", arrays["flags"], "u", (T, N)) if "flags" in arrays else None
     odom = _check(path, "odom", arrays["odom"], "f", (T, 3)) if "odom" in arrays else None
@@ -138,11 +147,17 @@ def read_sequence(path: str | os.PathLike) -> ScanSequence:
     truth = GroundTruth()
     if "gt_pallets" in arrays:
         truth.pallets = _check(path, "gt_pallets", arrays["gt_pallets"], "f", (None, 3)).astype(np.float64)
+        if not np.all(np.isfinite(truth.pallets)):   # else every frame counts a pallet nothing can match
+            raise _fail(path, "array 'gt_pallets' has non-finite values")
         truth.pallet_count = int(truth.pallets.shape[0])
     elif "gt_pallet_count" in arrays:
         truth.pallet_count = int(_check(path, "gt_pallet_count", arrays["gt_pallet_count"], "iu", ()))
+        if truth.pallet_count < 0:
+            raise _fail(path, f"gt_pallet_count={truth.pallet_count}: expected >= 0")
     if "gt_sensor_pose" in arrays:
         truth.sensor_poses = _check(path, "gt_sensor_pose", arrays["gt_sensor_pose"], "f", (T, 3)).astype(np.float64)
+        if not np.all(np.isfinite(truth.sensor_poses)):
+            raise _fail(path, "array 'gt_sensor_pose' has non-finite values")
     if "gt_visible" in arrays:
         if truth.pallets is None:
             raise _fail(path, "array 'gt_visible' without 'gt_pallets'")
