@@ -24,6 +24,12 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
+def one_line(exc: BaseException) -> str:
+    """The message on one line: a third-party reason quoted in it may span several (a
+    YAML parser's, for instance)."""
+    return " ".join(part.strip() for part in str(exc).splitlines() if part.strip())
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="pallet-bench", description=(
         "Detect, localise and track EUR pallets in 2D laser scans, and compare detectors "
@@ -50,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except UserError as exc:
-        print(f"pallet-bench {args.command}: error: {exc}", file=sys.stderr)
+        print(f"pallet-bench {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print(f"pallet-bench {args.command}: interrupted", file=sys.stderr)
@@ -60,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # a bug of ours: one line, the traceback on request
         if os.environ.get("PALLET_BENCH_DEBUG"):
             raise
-        print(f"pallet-bench {args.command}: internal error: {type(exc).__name__}: {exc} "
+        print(f"pallet-bench {args.command}: internal error: {type(exc).__name__}: {one_line(exc)} "
               f"(set PALLET_BENCH_DEBUG=1 for the traceback)", file=sys.stderr)
         return 1
 

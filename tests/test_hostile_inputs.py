@@ -168,3 +168,51 @@ def test_negative_angle_increment_is_the_same_scan(cli, tmp_path):
                            "--detections", tmp_path / f"{d}.jsonl")
         assert code == 0, err
     assert (tmp_path / "cw.jsonl").read_text() == (tmp_path / "ccw.jsonl").read_text()
+
+
+# -- ROS bags ----------------------------------------------------------------------------
+
+def scan_bag(path, ranges, angle_increment, range_min=0.0, range_max=10.0, frames=4):
+    """A ROS 1 bag of `frames` identical LaserScans with these bounds (bagmaker fixes them)."""
+    pytest.importorskip("rosbags")
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    T = ts.types
+    r = np.asarray(ranges, np.float32)
+    with Writer(path) as w:
+        c = w.add_connection("/scan", T["sensor_msgs/msg/LaserScan"].__msgtype__, typestore=ts)
+        for i in range(frames):
+            header = T["std_msgs/msg/Header"](seq=0, stamp=T["builtin_interfaces/msg/Time"](sec=i + 1, nanosec=0),
+                                              frame_id="laser")
+            m = T["sensor_msgs/msg/LaserScan"](
+                header=header, angle_min=-1.0, angle_max=-1.0 + angle_increment * (r.size - 1),
+                angle_increment=angle_increment, time_increment=0.0, scan_time=0.1, range_min=range_min,
+                range_max=range_max, ranges=r, intensities=np.zeros(0, np.float32))
+            w.write(c, (i + 1) * 10**9, ts.serialize_ros1(m, m.__msgtype__))
+    return path
+
+
+@pytest.mark.parametrize("kwargs, expected", [
+    ({"range_max": 0.0}, "/scan: no valid return in any of 4 scans (all NaN, inf or outside range_min=0, range_max=0)"),
+    ({"ranges": np.full(181, np.nan)}, "/scan: no valid return in any of 4 scans"),
+    ({"angle_increment": 1.0}, "/scan message 0: angle_increment=1.0 with 181 beams spans 10313 degrees"),
+])
+def test_bag_scans_nothing_can_use(cli, tmp_path, kwargs, expected):
+    """These ran before as frames without a single point (a driver that leaves range_max 0)."""
+    args = {"ranges": np.full(181, 3.0), "angle_increment": np.pi / 180} | kwargs
+    scan_bag(tmp_path / "b.bag", **args)
+    code, _, err = cli("inspect", f"rosbag:{tmp_path}/b.bag")
+    assert code == 2
+    one_error_line(err, "inspect", f"b.bag {expected}")
+
+
+def test_multi_line_reason_is_one_line(cli, tmp_path):
+    """A ROS 2 bag folder with broken metadata: the YAML parser's reason spans lines."""
+    pytest.importorskip("rosbags")
+    (tmp_path / "ros2").mkdir()
+    (tmp_path / "ros2" / "metadata.yaml").write_text("garbage: [\n")
+    code, _, err = cli("inspect", f"rosbag:{tmp_path}/ros2")
+    assert code == 2
+    one_error_line(err, "inspect", "ros2: not a readable ROS bag")

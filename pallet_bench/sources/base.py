@@ -8,6 +8,16 @@ import numpy as np
 from ..scan import Scan, ScanSequence
 
 
+def span_problem(angle_increment: float, beams: int) -> str | None:
+    """Why a scan geometry spans more than a full turn (degrees given as radians, most
+    likely), or None when it does not."""
+    span = abs(angle_increment) * (beams - 1)
+    if span > 2 * np.pi * (1 + 1e-6):
+        return (f"angle_increment={angle_increment} with {beams} beams spans {np.degrees(span):.0f} degrees, "
+                f"more than a full turn (radians, not degrees?)")
+    return None
+
+
 class Source:
     """A dataset: finite sources yield whole sequences; live ones stream scans.
 

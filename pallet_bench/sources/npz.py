@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import DatasetError
 from ..scan import GroundTruth, Scan, ScanSequence
-from .base import Source
+from .base import Source, span_problem
 
 REQUIRED = ("ranges", "angle_min", "angle_increment", "stamps")
 OPTIONAL = ("range_min", "range_max", "intensities", "odom", "gt_sensor_pose", "gt_pallets",
@@ -121,9 +121,8 @@ def read_sequence(path: str | os.PathLike) -> ScanSequence:
     ainc = float(_check(path, "angle_increment", arrays["angle_increment"], "f", ()))
     if not np.isfinite(amin) or not np.isfinite(ainc) or ainc == 0:
         raise _fail(path, f"angle_min={amin}, angle_increment={ainc}: not a valid scan geometry")
-    if abs(ainc) * (N - 1) > 2 * np.pi * (1 + 1e-6):
-        raise _fail(path, f"angle_increment={ainc} with {N} beams spans "
-                          f"{np.degrees(abs(ainc) * (N - 1)):.0f} degrees, more than a full turn (radians, not degrees?)")
+    if problem := span_problem(ainc, N):
+        raise _fail(path, problem)
     stamps = _check(path, "stamps", arrays["stamps"], "f", (T,))
     if not np.all(np.isfinite(stamps)):
         raise _fail(path, "array 'stamps' has non-finite values")

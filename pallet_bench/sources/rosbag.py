@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import DatasetError, require
 from ..scan import GroundTruth, Scan, ScanSequence
-from .base import Source
+from .base import Source, span_problem
 
 LASER = "sensor_msgs/msg/LaserScan"
 ODOM = "nav_msgs/msg/Odometry"
@@ -126,6 +126,8 @@ class RosbagSource(Source):
                             continue
                         last = stamp
                         ranges = np.asarray(m.ranges, np.float32)
+                        if problem := span_problem(float(m.angle_increment), ranges.size):
+                            raise DatasetError(problem)
                         inten = np.asarray(m.intensities, np.float32)
                         scans.append(Scan.create(
                             ranges, float(m.angle_min), float(m.angle_increment), stamp,
@@ -141,6 +143,10 @@ class RosbagSource(Source):
                 if any(s.beams == 0 for s in scans):
                     i = next(i for i, s in enumerate(scans) if s.beams == 0)
                     raise DatasetError(f"{self.path} {topic}: scan {i} has 0 beams")
+                if not any(np.isfinite(s.ranges).any() for s in scans):   # else a run of empty frames, silently
+                    s = scans[0]
+                    raise DatasetError(f"{self.path} {topic}: no valid return in any of {len(scans)} scans (all NaN, "
+                                       f"inf or outside range_min={s.range_min:g}, range_max={s.range_max:g})")
                 self.duplicates_dropped[topic] = dropped
                 if odom is not None:
                     scans = self._with_odom(scans, odom)
