@@ -216,3 +216,45 @@ def test_multi_line_reason_is_one_line(cli, tmp_path):
     code, _, err = cli("inspect", f"rosbag:{tmp_path}/ros2")
     assert code == 2
     one_error_line(err, "inspect", "ros2: not a readable ROS bag")
+
+
+# -- S3000 captures ----------------------------------------------------------------------
+
+def capture(path, frames=12, times=None):
+    """A raw capture of `frames` 761-beam telegrams, and a times file of one record per
+    telegram with these times (None: no times file)."""
+    import struct
+
+    from pallet_bench.scan import Scan
+    from pallet_bench.sources.s3000.codec import encode_scan
+
+    tels = [encode_scan(Scan.create(np.full(761, 3.0), np.deg2rad(-95), np.deg2rad(0.25)), scan_number=k,
+                        telegram_number=k) for k in range(frames)]
+    path.write_bytes(b"".join(tels))
+    if times is not None:
+        ends = np.cumsum([len(t) for t in tels])[:len(times)]
+        path.with_name(path.name + ".times").write_bytes(
+            b"".join(struct.pack("<Qd", int(e), float(t)) for e, t in zip(ends, times)))
+    return path
+
+
+@pytest.mark.parametrize("times, expected", [
+    ([0.06 * k if k != 5 else np.nan for k in range(12)], "record 5: time nan is not finite"),
+    ([0.06 * k if k < 9 else np.inf for k in range(12)], "record 9: time inf is not finite"),
+    ([0.06 * (12 - k) for k in range(12)], "record 1: time 0.660000 s is earlier than the one before (0.720000 s)"),
+    ([], "chunk offsets do not describe the 18576 bytes of c.bin"),
+])
+def test_capture_times_file_damaged(cli, tmp_path, times, expected):
+    """NaN/inf times ran to the end and then failed writing the results (an internal error,
+    the results lost); an empty times file said 'no valid S3000 telegram'."""
+    capture(tmp_path / "c.bin", times=times)
+    code, out, err = cli("run", "--dataset", f"s3000:{tmp_path}/c.bin", "--quiet", "--json", tmp_path / "o.json")
+    assert code == 2
+    one_error_line(err, "run", f"c.bin.times: {expected}")
+
+
+def test_capture_good_times_still_replay(cli, tmp_path):
+    capture(tmp_path / "c.bin", times=[0.06 * k for k in range(12)])
+    code, out, err = cli("inspect", f"s3000:{tmp_path}/c.bin")
+    assert code == 0, err
+    assert '"frames": 12' in out

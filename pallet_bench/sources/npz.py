@@ -177,7 +177,7 @@ class NpzSource(Source):
         super().__init__(spec, arg, seed)
         self.path = Path(arg)
         if self.path.is_dir():
-            self.files = sorted(self.path.glob("*.npz"))
+            self.files = sorted(f for f in self.path.glob("*.npz") if f.is_file())
             if not self.files:
                 raise DatasetError(f"{self.path}: folder has no .npz file")
         elif self.path.exists():

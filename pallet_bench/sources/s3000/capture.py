@@ -65,6 +65,15 @@ def read_times(path: str | os.PathLike, size: int) -> np.ndarray | None:
         raise DatasetError(f"{tp}: {len(raw)} bytes is not a whole number of 16-byte records")
     rec = np.frombuffer(raw, dtype=[("end", "<u8"), ("t", "<f8")])
     ends, t = rec["end"].astype(np.int64), rec["t"]
-    if rec.size and (np.any(np.diff(ends) <= 0) or int(ends[-1]) != size):
+    if (rec.size or size) and (not rec.size or np.any(np.diff(ends) <= 0) or int(ends[-1]) != size):
         raise DatasetError(f"{tp}: chunk offsets do not describe the {size} bytes of {Path(path).name}")
+    # a monotonic clock wrote them: a NaN, inf or step back is damage, and would become the
+    # stamps of every later scan (and NaN in the results)
+    bad = np.nonzero(~np.isfinite(t))[0]
+    if bad.size:
+        raise DatasetError(f"{tp}: record {int(bad[0])}: time {t[bad[0]]} is not finite")
+    back = np.nonzero(np.diff(t) < 0)[0]
+    if back.size:
+        k = int(back[0]) + 1
+        raise DatasetError(f"{tp}: record {k}: time {t[k]:.6f} s is earlier than the one before ({t[k - 1]:.6f} s)")
     return np.stack([ends.astype(np.float64), t], axis=1)
