@@ -258,3 +258,57 @@ def test_capture_good_times_still_replay(cli, tmp_path):
     code, out, err = cli("inspect", f"s3000:{tmp_path}/c.bin")
     assert code == 0, err
     assert '"frames": 12' in out
+
+
+# -- frcnn weights -----------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def shipped_weights():
+    pytest.importorskip("torch")
+    weights = pytest.importorskip("pallet_bench_frcnn.weights")
+    path = weights.shipped_path("fast")
+    if not path.is_file():
+        pytest.skip("the shipped frcnn weights are absent")
+    return weights, path
+
+
+def test_weights_random_bytes_folder_and_nan(shipped_weights, tmp_path):
+    """Random bytes reached the unpickler's internals (IndexError: an internal error); a
+    folder was 'no such weights file'; NaN tensors loaded and then detected nothing."""
+    import torch
+
+    weights, path = shipped_weights
+    rng = np.random.default_rng(0)
+    for i in range(8):
+        (tmp_path / f"r{i}.pt").write_bytes(rng.integers(0, 256, 997 * (i + 1), np.uint8).tobytes())
+        with pytest.raises(weights.WeightsError, match=f"r{i}.pt: not a readable weights file"):
+            weights.load(tmp_path / f"r{i}.pt")
+    with pytest.raises(weights.WeightsError, match="is a folder, expected a weights file"):
+        weights.load(tmp_path)
+    (tmp_path / "text.pt").write_text('{"a": 1}\n')
+    with pytest.raises(weights.WeightsError, match=r"not a readable weights file \(not a torch.save file"):
+        weights.load(tmp_path / "text.pt")
+    data = torch.load(path, map_location="cpu", weights_only=True)
+    name = next(iter(data["region"]))
+    data["region"][name] = data["region"][name] * float("nan")
+    torch.save(data, tmp_path / "nan.pt")
+    with pytest.raises(weights.WeightsError, match=f"tensor region.{name} has non-finite values"):
+        weights.load(tmp_path / "nan.pt")
+    assert weights.load(path)["format"] == data["format"]   # the shipped file still loads
+
+
+def test_weights_error_on_the_command_line(cli, shipped_weights, tmp_path):
+    static_npz(tmp_path / "s.npz")
+    (tmp_path / "w.pt").write_bytes(b"\x80\x02" + bytes(range(256)) * 4)
+    code, _, err = cli("run", "--detector", "frcnn", "--dataset", f"npz:{tmp_path}/s.npz", "--quiet",
+                       "--json", tmp_path / "o.json", "--set", f"weights={tmp_path}/w.pt")
+    assert code == 2
+    one_error_line(err, "run", "w.pt: not a readable weights file")
+
+
+def test_npz_folder_skips_folders_named_npz(cli, tmp_path):
+    static_npz(tmp_path / "d" / "s.npz")
+    (tmp_path / "d" / "x.npz").mkdir()
+    code, out, err = cli("inspect", f"npz:{tmp_path}/d")
+    assert code == 0, err
+    assert '"sequences": 1' in out

@@ -59,16 +59,26 @@ def load(path) -> dict:
     import torch
 
     path = Path(path)
+    if path.is_dir():
+        raise WeightsError(f"{path}: is a folder, expected a weights file")
     if not path.is_file():
         raise WeightsError(f"{path}: no such weights file")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, zipfile.BadZipFile, RuntimeError, EOFError, ValueError, OSError) as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if first.startswith("Weights only load failed"):   # torch's advice on weights_only does not apply
+            first = "not a torch.save file of plain tensors"
         raise WeightsError(f"{path}: not a readable weights file ({first[:120]})") from None
+    except Exception as exc:   # random bytes reach the unpickler's internals (IndexError, KeyError, ...)
+        raise WeightsError(f"{path}: not a readable weights file ({type(exc).__name__}: {str(exc)[:80]})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise WeightsError(f"{path}: not a pallet-bench frcnn weights file (expected format {FORMAT})")
     for key in ("meta", "region", "classifier"):
         if not isinstance(data.get(key), dict):
             raise WeightsError(f"{path}: weights file lacks '{key}'")
+    for key in ("region", "classifier"):   # NaN weights load fine and then never detect anything
+        for name, t in data[key].items():
+            if isinstance(t, torch.Tensor) and t.is_floating_point() and not bool(torch.isfinite(t).all()):
+                raise WeightsError(f"{path}: tensor {key}.{name} has non-finite values (a diverged training?)")
     return data
