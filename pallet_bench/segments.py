@@ -14,34 +14,44 @@ import numpy as np
 from .pallet import FaceModel
 
 
+def point_ranges(xy: np.ndarray) -> np.ndarray:
+    """Each point's distance (N,) from the sensor (NaN rows: NaN), as `breakpoint_array`
+    and `nearest_index` compute it: a caller that needs both passes it to each (`r=`), and
+    it is computed once. (np.hypot of contiguous columns: on the strided columns of the
+    (N, 2) array it takes twice as long, and it is the slowest ufunc of the clustering.)"""
+    return np.hypot(xy[:, 0].copy(), xy[:, 1].copy())
+
+
 def breakpoints(xy: np.ndarray, angle_increment: float, jump_min: float = 0.05,
-                jump_ratio: float = 3.0) -> list[tuple[int, int]]:
+                jump_ratio: float = 3.0, *, r: np.ndarray | None = None) -> list[tuple[int, int]]:
     """Split the beams into clusters of consecutive valid returns: a new cluster starts
     after a no-return beam or where two neighbouring points lie further apart than
     ``max(jump_min, jump_ratio * r * angle_increment)`` (the adaptive breakpoint rule:
     the allowed gap grows with range, so a distant wall is not cut into pieces).
 
-    Returns half-open beam-index ranges ``[(start, stop), ...]``, each a cluster."""
-    starts, stops = _cluster_bounds(xy, angle_increment, jump_min, jump_ratio)
+    Returns half-open beam-index ranges ``[(start, stop), ...]``, each a cluster. `r`:
+    `point_ranges(xy)`, where the caller has it."""
+    starts, stops = _cluster_bounds(xy, angle_increment, jump_min, jump_ratio, r)
     return list(zip(starts.tolist(), stops.tolist()))
 
 
 def breakpoint_array(xy: np.ndarray, angle_increment: float, jump_min: float = 0.05,
-                     jump_ratio: float = 3.0) -> np.ndarray:
+                     jump_ratio: float = 3.0, *, r: np.ndarray | None = None) -> np.ndarray:
     """`breakpoints` as a (K, 2) integer array of [start, stop) rows (what
     `summarize_clusters` takes without converting a list)."""
-    return np.stack(_cluster_bounds(xy, angle_increment, jump_min, jump_ratio), axis=1)
+    return np.stack(_cluster_bounds(xy, angle_increment, jump_min, jump_ratio, r), axis=1)
 
 
 def _cluster_bounds(xy: np.ndarray, angle_increment: float, jump_min: float,
-                    jump_ratio: float) -> tuple[np.ndarray, np.ndarray]:
+                    jump_ratio: float, r: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """`breakpoints`' cluster starts and stops, as two index arrays."""
     if xy.shape[0] == 0:
         none = np.zeros(0, np.intp)
         return none, none
     x, y = xy[:, 0], xy[:, 1]
     valid = np.isfinite(x)
-    r = np.hypot(x, y)
+    if r is None:
+        r = point_ranges(xy)
     step = np.hypot(x[1:] - x[:-1], y[1:] - y[:-1])
     allowed = np.maximum(jump_min, jump_ratio * np.fmin(r[:-1], r[1:]) * angle_increment)
     # a link to or from a no-return beam has a NaN step, and NaN compares False: such a
@@ -186,14 +196,16 @@ def summarize_clusters(xy: np.ndarray, ranges: list[tuple[int, int]] | np.ndarra
     return Clusters(start, stop, count, centroid, xy[start], xy[stop - 1], xy[nearest_index(xy, se)])
 
 
-def nearest_index(xy: np.ndarray, se: np.ndarray) -> np.ndarray:
+def nearest_index(xy: np.ndarray, se: np.ndarray, r: np.ndarray | None = None) -> np.ndarray:
     """The beam (K,) of each cluster's point nearest the sensor (`Clusters.nearest`; the
     first such beam on a tie), for clusters given as `breakpoint_array`'s non-empty (K, 2)
-    [start, stop) rows (every point of a cluster valid)."""
+    [start, stop) rows (every point of a cluster valid). `r`: `point_ranges(xy)`, where
+    the caller has it."""
     start, stop = se[:, 0], se[:, 1]
     # (no-return beams lie only in the gaps between clusters: their NaN ranges reach
     # neither a cluster's minimum nor the comparison below, where the gaps' level is NaN)
-    r = np.hypot(xy[:, 0], xy[:, 1])
+    if r is None:
+        r = point_ranges(xy)
     # argmin per cluster, vectorised: the minimum range of each [start, stop) ...
     bounds = se.ravel()              # start0, stop0, start1, ...: clusters and the gaps between
     rmin = np.minimum.reduceat(r, bounds[:-1] if bounds[-1] == len(r) else bounds)[::2]
@@ -313,13 +325,22 @@ def block_pair_proposals(anchors: np.ndarray, centres: np.ndarray, spacing_tol: 
     pair, k = (np.abs(dist[None, :] - (centres[b] - centres[a])[:, None]) < spacing_tol).nonzero()
     if len(k) == 0:
         return none
-    diff = np.stack([ex[k], ey[k]], axis=1)
-    d = diff / dist[k, None]
-    c = 0.5 * ((anchors[i[k]] - centres[a[pair], None] * d) + (anchors[j[k]] - centres[b[pair], None] * d))
+    # the faces, x and y apart (the same arithmetic as on (P, 2) rows, in fewer, contiguous calls)
+    dk = dist[k]
+    ux, uy = ex[k] / dk, ey[k] / dk                      # unit directions
+    ca, cb = (centres[a])[pair], (centres[b])[pair]
+    ik, jk = i[k], j[k]
+    cx = 0.5 * ((ax[ik] - ca * ux) + (ax[jk] - cb * ux))
+    cy = 0.5 * ((ay[ik] - ca * uy) + (ay[jk] - cb * uy))
     # pairs of clusters roughly along one ray make faces seen too obliquely to report
-    cos_view = np.abs(c[:, 0] * d[:, 1] - c[:, 1] * d[:, 0]) / np.hypot(c[:, 0], c[:, 1])
-    keep = cos_view >= np.cos(np.radians(max_view_deg))
-    return c[keep], d[keep]
+    keep = (np.abs(cx * uy - cy * ux) / np.hypot(cx, cy) >= _cos_deg(max_view_deg)).nonzero()[0]
+    return np.stack([cx[keep], cy[keep]], axis=1), np.stack([ux[keep], uy[keep]], axis=1)
+
+
+@functools.lru_cache(maxsize=8)
+def _cos_deg(deg: float) -> np.float64:
+    """cos of an angle in degrees (numpy's, as computed before it was cached)."""
+    return np.cos(np.radians(deg))
 
 
 @functools.lru_cache(maxsize=64)

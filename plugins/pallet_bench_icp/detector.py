@@ -30,7 +30,7 @@ from pallet_bench.errors import require
 from pallet_bench.pallet import BLOCK_DEPTH, FACE_800, PALLET_LENGTH, PALLET_WIDTH, block_rectangles
 from pallet_bench.scan import Scan
 from pallet_bench.segments import (block_pair_proposals, block_runs, breakpoint_array, face_beams, face_regions,
-                                   inner_row_cost)
+                                   inner_row_cost, point_ranges, sort_by_x)
 
 DEFAULT_THRESHOLD = 0.5
 BEYOND = 0.05            # metres beyond each end of the face that the beam check looks at
@@ -169,6 +169,7 @@ class _Beams:
         self.xy[:, 0] = r * self.cos
         self.xy[:, 1] = r * self.sin
         self.pts = self.xy[np.isfinite(r)]
+        self.by_x = None       # `segments.sort_by_x(pts)`, once the `ahead` check asks for it
 
 
 class ICPDetector:
@@ -273,7 +274,8 @@ class ICPDetector:
     def _proposals(self, beams: _Beams):
         cfg = self.config
         centres = self._centres
-        se = breakpoint_array(beams.xy, beams.inc, cfg.jump_min, cfg.jump_ratio)
+        rng = point_ranges(beams.xy)          # once, for the breakpoints and the nearest points
+        se = breakpoint_array(beams.xy, beams.inc, cfg.jump_min, cfg.jump_ratio, r=rng)
         if not len(se):
             return block_pair_proposals(np.zeros((0, 2)), centres, cfg.spacing_tol, cfg.max_view_deg)
         start, stop = se[:, 0], se[:, 1]
@@ -289,7 +291,7 @@ class ICPDetector:
         idx = np.minimum(start[:, None] + np.arange((stop - start).max()), beams.n - 1)
         # ranges recomputed from the points, as `Clusters.nearest` does: PDT's 1 cm ranges tie
         # often, and the tie must break on the same beam
-        r = np.where(idx < stop[:, None], np.hypot(beams.xy[:, 0], beams.xy[:, 1])[idx], np.inf)
+        r = np.where(idx < stop[:, None], rng[idx], np.inf)
         nearest = beams.xy[idx[np.arange(len(start)), r.argmin(axis=1)]]
         return block_pair_proposals(nearest, centres, cfg.spacing_tol, cfg.max_view_deg)
 
@@ -394,11 +396,15 @@ class ICPDetector:
         of each block's returns is symmetric even where real blocks are narrower than the
         model's (PDT's are)."""
         on = src & (np.abs(qx) < self.config.line_tol)
-        y = qy[:, None, :]
+        # only the returns on some face's line can count: the (P, B, N) arrays below over
+        # those columns alone (the others add inf, -inf, 0 to the reductions: no change)
+        cols = np.logical_or.reduce(on, axis=0).nonzero()[0]
+        on = on[:, cols]
+        y = qy[:, None, cols]
         # returns within reach of each block (P, B, N); reach: inside the neighbouring openings
         sel = on[:, None, :] & (y >= self._reach_lo) & (y <= self._reach_hi)
-        lo = np.minimum.reduce(np.where(sel, y, np.inf), axis=2)      # (P, B)
-        hi = np.maximum.reduce(np.where(sel, y, -np.inf), axis=2)
+        lo = np.minimum.reduce(np.where(sel, y, np.inf), axis=2, initial=np.inf)      # (P, B)
+        hi = np.maximum.reduce(np.where(sel, y, -np.inf), axis=2, initial=-np.inf)
         span = hi - lo
         clean = (np.add.reduce(sel, axis=2) >= 2) & (span <= self._span_hi) & (span >= self._span_lo)
         off = np.where(clean, 0.5 * (lo + hi) - self._centres, 0.0)
@@ -416,7 +422,7 @@ class ICPDetector:
         # block, opening or end band it crosses (0: not judged), state = 0 it goes behind the
         # face or has no return, 1 it ends on the face (|dr| < line_tol), 2 it stops in front
         key = self._codes3[self._edges.searchsorted(fb.t)]
-        key[(fb.denom > -0.1) | ~fb.possible[:, None]] = 0    # grazing rays, impossible faces: not judged
+        key *= ~(fb.denom > -0.1) & fb.possible[:, None]     # grazing rays, impossible faces: not judged
         key += (fb.dr < cfg.line_tol).view(np.int8) + (fb.dr <= -cfg.line_tol).view(np.int8)   # (NaN: 0)
         key += np.arange(0, P * self._cells, self._cells)[:, None]
         table = np.bincount(key.ravel(), minlength=P * self._cells).reshape(P, -1, 3)
@@ -461,7 +467,9 @@ class ICPDetector:
         """A row of blocks one block spacing (0.53 m) in front of the face, per block beyond
         one (`segments.inner_row_cost`): the face is then an inner 800 row of a pallet,
         e.g. of one that shows the sensor its 1200 side (PDT's Class2 look-alikes)."""
-        return inner_row_cost(beams.pts, c, d, FACE_800, self.config.ahead_radius)
+        if beams.by_x is None:          # (asked twice a scan: the points sorted once)
+            beams.by_x = sort_by_x(beams.pts)
+        return inner_row_cost(beams.pts, c, d, FACE_800, self.config.ahead_radius, beams.by_x)
 
     def _residual(self, beams, c, d, block_miss, open_miss, front_frac, beyond_on, missing, view, ok):
         cfg = self.config

@@ -39,6 +39,7 @@ from pallet_bench.segments import (
     face_regions,
     inner_row_cost,
     nearest_index,
+    point_ranges,
 )
 
 DEFAULT_THRESHOLD = 0.5
@@ -359,9 +360,12 @@ class LinesDetector:
         hi = np.maximum.reduce(np.where(sel, tp, -np.inf), axis=2)
         # an edge that meets the field of view, runs into another surface, or is hidden
         # does not tell where the block ends
-        at_fov_edge = (beam == 0) | (beam == beams.n - 1)
-        clean = ((np.add.reduce(sel, axis=2) >= 2) & (hi - lo <= wb + 0.03) & (hi - lo >= 0.6 * wb)
-                 & ~np.logical_or.reduce(sel & at_fov_edge[:, None, :], axis=2))
+        clean = (np.add.reduce(sel, axis=2) >= 2) & (hi - lo <= wb + 0.03) & (hi - lo >= 0.6 * wb)
+        # (each window's beams rise along its row: only a window that starts at the first
+        # beam or ends at the last one can hold either)
+        if beam[:, 0].min() == 0 or beam[:, -1].max() == beams.n - 1:
+            at_fov_edge = (beam == 0) | (beam == beams.n - 1)
+            clean &= ~np.logical_or.reduce(sel & at_fov_edge[:, None, :], axis=2)
         shift = np.add.reduce(np.where(clean, 0.5 * (lo + hi) - centres, 0.0), axis=1) / np.maximum(np.add.reduce(clean, axis=1), 1)
         c2 = c2 + shift * u2
         valid &= np.isfinite(c2)
@@ -468,17 +472,27 @@ def _window(beams: "_Beams", cz: np.ndarray, u: np.ndarray, half: float, most: i
     directions `u`, +-`half` along them), at most `most` per face, and whether each face
     spans a usable window (K,); with `rows` (indices), only those faces' rows, sampled as
     among all K (W is the widest face's)."""
-    ends = cz + np.array([[-half], [half]]) * u          # (2, K): both ends of each face
+    ends = cz + _halves(half) * u                        # (2, K): both ends of each face
     ia = (np.arctan2(ends.imag, ends.real) - beams.angle_min) / beams.inc
     i0 = np.minimum(np.maximum(np.floor(np.minimum(ia[0], ia[1])).astype(int), 0), beams.n - 1)
     i1 = np.minimum(np.maximum(np.ceil(np.maximum(ia[0], ia[1])).astype(int), 0), beams.n - 1)
     span = i1 - i0
     valid = (span >= 2) & (span <= beams.n // 2)
-    span = np.where(valid, span, 0)
+    span *= valid
     W = int(min(most, np.maximum.reduce(span, initial=0) + 1))
     if rows is not None:
         i0, span, valid = i0[rows], span[rows], valid[rows]
-    return i0[:, None] + (np.arange(W) * (span[:, None] / max(W - 1, 1))).astype(int), valid
+    beam = (np.arange(W) * (span[:, None] / max(W - 1, 1))).astype(int)
+    beam += i0[:, None]
+    return beam, valid
+
+
+@functools.lru_cache(maxsize=8)
+def _halves(half: float) -> np.ndarray:
+    """(2, 1) -half and +half, read-only: `_window`'s two ends, one array per width."""
+    out = np.array([[-half], [half]])
+    out.flags.writeable = False
+    return out
 
 
 @_per_model
@@ -579,12 +593,13 @@ class _Beams:
         """The breakpoint clusters' extents (first to last point), point counts and points
         nearest the sensor (K,), (K,), (K, 2): `segments.Clusters`' numbers that the
         proposals use, without its centroids."""
-        se = breakpoint_array(self.xy, self.inc, jump_min, jump_ratio)
+        r = point_ranges(self.xy)             # once, for the breakpoints and the nearest points
+        se = breakpoint_array(self.xy, self.inc, jump_min, jump_ratio, r=r)
         start, stop = se[:, 0], se[:, 1]
         self.count = stop - start
         if len(se) == 0:
             self.extent, self.nearest = np.zeros(0), np.zeros((0, 2))
             return self
         self.extent = np.hypot(*(self.xy[stop - 1] - self.xy[start]).T)
-        self.nearest = self.xy[nearest_index(self.xy, se)]
+        self.nearest = self.xy[nearest_index(self.xy, se, r)]
         return self
