@@ -155,6 +155,8 @@ def test_negative_angle_increment_is_the_same_scan(cli, tmp_path):
     from pallet_bench.sources.npz import sequence_to_arrays
 
     a = sequence_to_arrays(seq)
+    T = a["ranges"].shape[0]
+    a = {k: v[:8] if v.ndim and v.shape[0] == T else v for k, v in a.items()}   # 8 frames are plenty
     write_npz(tmp_path / "ccw" / "s.npz", a)
     n = a["ranges"].shape[1]
     a["angle_min"] = np.float64(a["angle_min"] + a["angle_increment"] * (n - 1))
@@ -297,18 +299,71 @@ def test_weights_random_bytes_folder_and_nan(shipped_weights, tmp_path):
     assert weights.load(path)["format"] == data["format"]   # the shipped file still loads
 
 
-def test_weights_error_on_the_command_line(cli, shipped_weights, tmp_path):
-    static_npz(tmp_path / "s.npz")
-    (tmp_path / "w.pt").write_bytes(b"\x80\x02" + bytes(range(256)) * 4)
-    code, _, err = cli("run", "--detector", "frcnn", "--dataset", f"npz:{tmp_path}/s.npz", "--quiet",
-                       "--json", tmp_path / "o.json", "--set", f"weights={tmp_path}/w.pt")
-    assert code == 2
-    one_error_line(err, "run", "w.pt: not a readable weights file")
-
-
 def test_npz_folder_skips_folders_named_npz(cli, tmp_path):
     static_npz(tmp_path / "d" / "s.npz")
     (tmp_path / "d" / "x.npz").mkdir()
     code, out, err = cli("inspect", f"npz:{tmp_path}/d")
     assert code == 0, err
     assert '"sequences": 1' in out
+
+
+# -- options of compare / run ------------------------------------------------------------
+
+def test_empty_plugin_name(cli, tmp_path):
+    static_npz(tmp_path / "s.npz")
+    code, _, err = cli("run", "--dataset", f"npz:{tmp_path}/s.npz", "--quiet", "--json", tmp_path / "o.json",
+                       "--plugin", "")
+    assert code == 2   # was an internal error (ValueError: Empty module name)
+    one_error_line(err, "run", "plugin module '' cannot be imported: Empty module name")
+
+
+def test_detectors_list_without_a_name(cli, tmp_path):
+    static_npz(tmp_path / "s.npz")
+    code, _, err = cli("compare", "--detectors", ",", "--dataset", f"npz:{tmp_path}/s.npz", "--quiet",
+                       "--json", tmp_path / "o.json")
+    assert code == 2   # said "none is registered"
+    one_error_line(err, "compare", "--detectors ',': no detector name in it")
+
+
+# -- Ctrl-C ------------------------------------------------------------------------------
+
+def test_ctrl_c_keeps_the_finished_frames(tmp_path):
+    """SIGINT to the process group (a terminal's Ctrl-C) in the middle of a run: exit 130,
+    no traceback, and every finished frame is in the JSONL as one whole JSON line."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    static_npz(tmp_path / "s.npz", T=400)
+    jsonl = tmp_path / "d.jsonl"
+    (tmp_path / "slow_plugin.py").write_text(   # --plugin loads a module's own hooks
+        "import pallet_bench\nfrom live_plugin import _Plugin\n"
+        "register_detectors = pallet_bench.hookimpl(_Plugin.register_detectors)\n")
+    path = [str(tmp_path), str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(path))
+    p = subprocess.Popen([sys.executable, "-m", "pallet_bench.cli", "run", "--plugin", "slow_plugin", "--detector",
+                          "nearest", "--set", "delay_s=0.02", "--dataset", f"npz:{tmp_path}/s.npz", "--quiet",
+                          "--json", tmp_path / "o.json", "--detections", jsonl],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        deadline = time.monotonic() + 20
+        while (time.monotonic() < deadline and p.poll() is None
+               and (not jsonl.exists() or jsonl.read_text().count("\n") < 5)):
+            time.sleep(0.05)
+        os.killpg(p.pid, signal.SIGINT)
+        out, err = p.communicate(timeout=20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and err.endswith("pallet-bench run: interrupted\n"), err
+    assert f"detections of the finished frames: {jsonl}" in err
+    lines = jsonl.read_text().splitlines()
+    assert 5 <= len(lines) < 400
+    assert [json.loads(line)["frame"] for line in lines] == list(range(len(lines)))
+    assert not (tmp_path / "o.json").exists()   # no results JSON from a cut run

@@ -39,7 +39,8 @@ def main(args) -> int:
     reg = registry_for(tuple(args.plugin))
     names = [n.strip() for n in args.detectors.split(",") if n.strip()] if args.detectors else reg.names()
     if not names:
-        raise ConfigError("--detectors: no detector given and none is registered")
+        raise ConfigError(f"--detectors '{args.detectors}': no detector name in it" if args.detectors
+                          else "no detector is registered")
     if len(set(names)) != len(names):
         raise ConfigError(f"--detectors {args.detectors}: a detector is listed twice")
     command = command_line(args, ["detectors", "dataset", "seed", "track", "egomotion", "decision",

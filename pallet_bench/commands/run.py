@@ -254,7 +254,12 @@ def main(args) -> int:
     with Display(args.quiet) as display:
         name, spec, detector = choose_detector(reg, args.detector, settings, display.note)
         job = dataclasses.replace(job, detector=name)
-        result = run_job(job, spec=spec, detector=detector, on_event=display)
+        try:
+            result = run_job(job, spec=spec, detector=detector, on_event=display)
+        except KeyboardInterrupt:   # the JSONL is line-buffered: its finished frames are kept
+            if args.detections:
+                print(f"detections of the finished frames: {args.detections}", file=sys.stderr)
+            raise
     display.console.print(summary_table([result], display.console.width))
     write_outputs([result], result, json_path, write_report, report_path)
     if args.detections:

@@ -120,7 +120,7 @@ def registry_for(plugins: tuple[str, ...] = ()):
     for name in plugins:
         try:
             mods.append(importlib.import_module(name))
-        except ImportError as exc:
+        except (ImportError, ValueError, TypeError) as exc:   # ValueError: '' or '.x' (a relative name)
             raise ConfigError(f"plugin module '{name}' cannot be imported: {exc}") from None
     return load_registry(extra_plugins=mods)
 
