@@ -231,7 +231,8 @@ class FaceBeams:
     offset `cn` (P,) (< 0), whether the face can be judged at all `possible` (P,), beam
     indices `idx`, `denom` (ray . normal; near 0 = grazing), the range at which each ray
     meets the line `r_line`, the position along the face `t` (0 = centre) and the measured
-    range minus `r_line`, `dr` (< 0: the beam stops in front of the face)."""
+    range minus `r_line`, `dr` (< 0: the beam stops in front of the face); `along` (ray .
+    face direction: a return at range r lies r * along from the sensor along the face)."""
 
     n: np.ndarray
     cn: np.ndarray
@@ -241,6 +242,7 @@ class FaceBeams:
     r_line: np.ndarray
     t: np.ndarray
     dr: np.ndarray
+    along: np.ndarray | None = None
 
 
 _NEG_X = np.array([-1.0, 1.0])          # (x, y) -> (-x, y): with a column swap, a quarter turn
@@ -284,14 +286,14 @@ def face_beams(beams, c: np.ndarray, d: np.ndarray, half_width: float, samples: 
     denom = cos * n[:, :1]
     denom += sin * n[:, 1:]
     r_line = cn / denom
-    t = cos * dx
-    t += sin * dy
-    t *= r_line
+    along = cos * dx
+    along += sin * dy
+    t = along * r_line
     t -= cd
     dr = beams.ranges[idx]
     dr -= r_line
     cn = cn[:, 0]
-    return FaceBeams(n, cn, possible, idx, denom, r_line, t, dr)
+    return FaceBeams(n, cn, possible, idx, denom, r_line, t, dr, along)
 
 
 def block_pair_proposals(anchors: np.ndarray, centres: np.ndarray, spacing_tol: float,

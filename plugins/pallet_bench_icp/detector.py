@@ -451,8 +451,7 @@ class ICPDetector:
         cfg = self.config
         fb = face_beams(beams, c, d, self._width_half, 512)
         on = (np.abs(fb.dr) < cfg.width_tol) & (fb.denom < -0.1) & fb.possible[:, None]
-        along = beams.cos[fb.idx] * d[:, :1] + beams.sin[fb.idx] * d[:, 1:]
-        return block_runs(fb.t + fb.dr * along, on, self._face, cfg.width_reach)
+        return block_runs(fb.t + fb.dr * fb.along, on, self._face, cfg.width_reach)
 
     def _wide_cost(self, beams: _Beams, c: np.ndarray, d: np.ndarray) -> np.ndarray:
         """Block-width evidence, cm per face: how much the narrowest seen block of the face

@@ -267,25 +267,28 @@ class LinesDetector:
         # seen nearly edge-on, rows of blocks of other things mimic a face (and PDT's labels
         # stop at ~70 deg): a view angle above view_soft_deg costs, above max_view_deg rules out
         view = np.degrees(np.arccos(np.minimum(-cn / np.hypot(c[:, 0], c[:, 1]), 1.0)))
-        feats = np.zeros((P, len(FEATURES)))   # `widths`, `ahead`: filled in by `_candidates`
-        feats[:, 0] = 1.0 - on_blk / vis_blk                   # block
-        feats[:, 1] = 1.0 - open_behind / no                   # open
-        feats[:, 2] = front / judged                           # front
-        feats[:, 3] = np.sqrt(perp2 / on_blk) / 0.01           # rms, per cm
-        feats[:, 4] = B - nseen                                # missing
+        # the shares, one division for all (numerator and denominator rows of S): block beams
+        # on the line, opening beams behind, beams in front, beyond the ends on the line, and
+        # opening beams within the pallet's depth
+        R = S[_RATIO_NUM + 3 * B] / np.maximum(S[_RATIO_DEN + 3 * B], _RATIO_FLOOR)
+        # features as rows (F, P), contiguous, then one copy as (P, F) rows
+        feats = np.zeros((len(FEATURES), P))   # `widths`, `ahead`: filled in by `_candidates`
+        feats[:2] = 1.0 - R[:2]                                # block, open
+        feats[_RATIO_ROWS] = R[2:]                             # front, beyond, inner (below)
+        feats[3] = np.sqrt(perp2 / on_blk) / 0.01              # rms, per cm
+        feats[4] = B - nseen                                   # missing
         # the face ends at its outer blocks: a surface continuing on the line beyond them
-        # (a row of boxes, a wall) is less likely a pallet
-        feats[:, 5] = beyond_on / np.maximum(beyond_all, 1)    # beyond
-        feats[:, 6] = np.maximum(view - cfg.view_soft_deg, 0.0) / 10.0
+        # (a row of boxes, a wall) is less likely a pallet: `beyond`, R[3]
+        feats[6] = np.maximum(view - cfg.view_soft_deg, 0.0) / 10.0
         # a block whose beams pass behind the face line is contradicted (something else, or
         # the face placed one block off), not merely unseen: hidden blocks stop beams in front
-        feats[:, 7] = np.add.reduce((behind_j > on_j) & (behind_j >= 2), axis=0)   # absent
-        # the pallet's body behind the face: opening beams that end within its depth (the inner
-        # blocks, seen through the openings when the face is oblique) vs. a row of boxes or
-        # posts with open space or a far wall behind its gaps
-        feats[:, 8] = open_body / np.maximum(no, 1)            # inner
-        ok = possible & (nseen >= cfg.min_blocks) & (no > 0) & np.logical_and.reduce(np.isfinite(feats), axis=1) \
+        feats[7] = np.add.reduce((behind_j > on_j) & (behind_j >= 2), axis=0)   # absent
+        # the pallet's body behind the face (`inner`, R[4]): opening beams that end within its
+        # depth (the inner blocks, seen through the openings when the face is oblique) vs. a
+        # row of boxes or posts with open space or a far wall behind its gaps
+        ok = possible & (nseen >= cfg.min_blocks) & (no > 0) & np.logical_and.reduce(np.isfinite(feats), axis=0) \
             & (view <= cfg.max_view_deg)
+        feats = feats.T.copy()
         return feats, ok
 
     # -- block widths: pallet-like rows of three things show other blocks than a pallet's ----
@@ -303,12 +306,12 @@ class LinesDetector:
         where it is cut off, hidden or unseen. `rows` (indices): measure only those faces
         (their beams are sampled as among all K). Call inside np.errstate(all="ignore")."""
         cfg = self.config
+        if rows is not None and len(rows) == 0 or len(c) == 0:
+            return np.zeros(0)
         cz, u = c[:, 0] + 1j * c[:, 1], d[:, 0] + 1j * d[:, 1]
         beam, _ = _window(beams, cz, u, model.width / 2 + 0.05, 4 * cfg.samples, rows)
         if rows is not None:
             cz, u, c, d = cz[rows], u[rows], c[rows], d[rows]
-        if len(c) == 0:
-            return np.zeros(0)
         # the beams' points in face coordinates: real = along the face, imag = off the line
         # (positive on the side of u's left normal; the sensor's side is the sign of -c . n)
         w = (beams.z[beam] - cz[:, None]) * np.conj(u)[:, None]
@@ -416,6 +419,14 @@ class LinesDetector:
 
 
 WIDTHS = FEATURES.index("widths")
+# `_features`' shares: rows of its sums S (after the 3B per-block rows: judged 0, no 1,
+# open_behind 2, open_body 3, front 4, beyond_on 5, beyond_all 6, on_blk 7, vis_blk 8) divided
+# by rows (the last two denominators at least 1, the others as they are: >= 0 counts, so a
+# floor of 0 leaves them alone), and the feature rows of the last three
+_RATIO_NUM = np.array([7, 2, 4, 5, 3])
+_RATIO_DEN = np.array([8, 1, 0, 6, 1])
+_RATIO_FLOOR = np.array([[0.0], [0.0], [0.0], [1.0], [1.0]])
+_RATIO_ROWS = [FEATURES.index("front"), FEATURES.index("beyond"), FEATURES.index("inner")]
 AHEAD = FEATURES.index("ahead")
 SIN_10_DEG = float(np.sin(np.radians(10)))   # faces within 10 deg count as parallel
 
