@@ -1,0 +1,60 @@
+"""The shortcuts `pallet_bench.segments` offers callers that ask twice per scan (the
+points' ranges, the nearest points, the x-sorted points, each ray's component along a
+face) give exactly what the functions compute on their own."""
+from __future__ import annotations
+
+import numpy as np
+
+from detector_scenes import face_pose, pallet_scene, scan_of
+from pallet_bench.pallet import FACE_800
+from pallet_bench.segments import (block_pair_proposals, breakpoint_array, breakpoints, face_beams, inner_row_cost,
+                                   nearest_index, point_ranges, sort_by_x, summarize_clusters)
+from pallet_bench_lines.detector import _Beams
+
+
+def random_scan_xy(rng, n=300):
+    """Beam-ordered points with gaps and tied ranges (PDT's ranges come in 1 cm steps)."""
+    ranges = np.repeat(rng.uniform(0.5, 6.0, n // 10), 10) + rng.choice([0.0, 0.01], n)
+    ranges[rng.random(n) < 0.1] = np.nan
+    a = np.radians(-95.0) + np.radians(0.25) * np.arange(n)
+    return np.stack([ranges * np.cos(a), ranges * np.sin(a)], axis=1)
+
+
+def test_shared_ranges_and_nearest_points_are_the_functions_own():
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        xy = random_scan_xy(rng)
+        r = point_ranges(xy)
+        assert np.array_equal(r, np.hypot(xy[:, 0], xy[:, 1]), equal_nan=True)
+        inc = np.radians(0.25)
+        se = breakpoint_array(xy, inc, 0.1, 3.0)
+        assert np.array_equal(breakpoint_array(xy, inc, 0.1, 3.0, r=r), se)
+        assert breakpoints(xy, inc, 0.1, 3.0, r=r) == [tuple(row) for row in se.tolist()]
+        near = nearest_index(xy, se, r)
+        assert np.array_equal(near, nearest_index(xy, se))
+        assert np.array_equal(xy[near], summarize_clusters(xy, se).nearest)
+        for k, (s, e) in enumerate(se.tolist()):      # the first beam at the cluster's least range
+            assert near[k] == s + int(np.argmin(r[s:e]))
+
+
+def test_no_returns_make_no_clusters():
+    xy = np.full((50, 2), np.nan)
+    assert breakpoint_array(xy, 0.01, 0.1, 3.0).shape == (0, 2)
+    assert breakpoints(np.zeros((0, 2)), 0.01) == []
+
+
+def test_presorted_points_and_along_components_are_the_same_numbers():
+    scan = scan_of(pallet_scene(face_pose(2.5, 10.0, 5.0)), seed=1)
+    beams = _Beams(scan, 8.0).cluster(0.10, 3.0)
+    centres = FACE_800.block_intervals().mean(axis=1)
+    c, d = block_pair_proposals(beams.nearest, centres, 0.08, 72.0)
+    assert len(c) > 0
+    pts = beams.xy[np.isfinite(beams.ranges)]
+    px, py = sort_by_x(pts)
+    assert np.all(np.diff(px) >= 0) and sorted(zip(px, py)) == sorted(map(tuple, pts))
+    assert np.array_equal(inner_row_cost(pts, c, d, FACE_800, 0.06, (px, py)), inner_row_cost(pts, c, d, FACE_800, 0.06))
+    with np.errstate(all="ignore"):
+        fb = face_beams(beams, c, d, 0.46, 512)
+    along = beams.cos[fb.idx] * d[:, :1] + beams.sin[fb.idx] * d[:, 1:]
+    assert np.array_equal(fb.along, along)
+    assert np.array_equal(fb.t, fb.along * fb.r_line - (d[:, :1] * c[:, :1] + d[:, 1:] * c[:, 1:]), equal_nan=True)
