@@ -367,3 +367,27 @@ def test_ctrl_c_keeps_the_finished_frames(tmp_path):
     assert 5 <= len(lines) < 400
     assert [json.loads(line)["frame"] for line in lines] == list(range(len(lines)))
     assert not (tmp_path / "o.json").exists()   # no results JSON from a cut run
+
+
+# -- train / cv --------------------------------------------------------------------------
+
+@pytest.mark.parametrize("command, flag, value", [("train", "--epochs", "0"), ("train", "--epochs", "-1"),
+                                                   ("train", "--threads", "0"), ("cv", "--epochs", "0"),
+                                                   ("cv", "--threads", "-2")])
+def test_train_cv_counts_below_one(cli, tmp_path, command, flag, value):
+    """--epochs 0 trained the default epochs, -1 trained no region network (both exit 0)."""
+    static_npz(tmp_path / "s.npz")
+    out = ["--out", tmp_path / "w.pt"] if command == "train" else []
+    code, _, err = cli(command, "--detector", "frcnn", "--dataset", f"npz:{tmp_path}/s.npz", *out, flag, value)
+    assert code == 2
+    one_error_line(err, command, f"{flag} {value}: expected an integer >= 1")
+    assert not (tmp_path / "w.pt").exists()
+
+
+def test_cv_of_one_sequence():
+    data = pytest.importorskip("pallet_bench_frcnn.data")
+    from pallet_bench.errors import DatasetError
+
+    with pytest.raises(DatasetError, match="needs at least 2 sequences .*; the dataset has 1"):
+        data.fold_of_groups(["a", "a", "a"], 10, 0)
+    assert sorted(data.fold_of_groups(["a", "b", "c"], 3, 0).values()) == [0, 1, 2]

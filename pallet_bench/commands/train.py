@@ -2,7 +2,7 @@
 detector with its plugin's trainer (`DetectorSpec.trainer`)."""
 from __future__ import annotations
 
-from ..errors import PluginError
+from ..errors import ConfigError, PluginError
 from .common import add_dataset, add_detector_settings
 
 
@@ -21,6 +21,9 @@ def add_parser(sub) -> None:
 def main(args) -> int:
     from ..plugins import registry
 
+    for flag, v in (("--epochs", args.epochs), ("--threads", args.threads)):
+        if v is not None and v < 1:   # 0 was taken as "the default" and -1 trained nothing
+            raise ConfigError(f"{flag} {v}: expected an integer >= 1")
     spec = registry().get(args.detector)
     if spec.trainer is None:
         raise PluginError(f"detector '{spec.name}' ({spec.kind}) has no trainer: it cannot be trained")

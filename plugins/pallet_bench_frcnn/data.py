@@ -64,6 +64,9 @@ def load_frames(text: str, seed: int = 0) -> tuple[list[Frame], dict]:
 def fold_of_groups(groups: list[str], folds: int, seed: int) -> dict[str, int]:
     """Each distinct group -> a fold in [0, folds), balanced, shuffled by `seed`."""
     uniq = sorted(set(groups))
+    if len(uniq) < 2:   # folds split by sequence: one sequence cannot be held out from itself
+        raise DatasetError(f"cross-validation needs at least 2 sequences (folds split by sequence); "
+                           f"the dataset has {len(uniq)}")
     if folds < 2 or folds > len(uniq):
         raise DatasetError(f"--folds {folds}: need 2..{len(uniq)} (there are {len(uniq)} sequences)")
     order = np.random.default_rng(seed).permutation(len(uniq))
