@@ -391,3 +391,17 @@ def test_cv_of_one_sequence():
     with pytest.raises(DatasetError, match="needs at least 2 sequences .*; the dataset has 1"):
         data.fold_of_groups(["a", "a", "a"], 10, 0)
     assert sorted(data.fold_of_groups(["a", "b", "c"], 3, 0).values()) == [0, 1, 2]
+
+
+def test_written_npz_follows_the_umask(tmp_path):
+    """mkstemp made every simulated or recorded .npz 0600: unreadable to the other users of
+    a shared dataset folder."""
+    import os
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        path = static_npz(tmp_path / "s.npz")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644
