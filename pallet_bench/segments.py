@@ -39,7 +39,16 @@ def breakpoint_array(xy: np.ndarray, angle_increment: float, jump_min: float = 0
                      jump_ratio: float = 3.0, *, r: np.ndarray | None = None) -> np.ndarray:
     """`breakpoints` as a (K, 2) integer array of [start, stop) rows (what
     `summarize_clusters` takes without converting a list)."""
-    return np.stack(_cluster_bounds(xy, angle_increment, jump_min, jump_ratio, r), axis=1)
+    return _columns(*_cluster_bounds(xy, angle_increment, jump_min, jump_ratio, r))
+
+
+def _columns(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.stack([a, b], axis=1) for two (K,) arrays of one dtype, without np.stack's Python
+    layer (a few microseconds, called a few times a scan)."""
+    out = np.empty((len(a), 2), a.dtype)
+    out[:, 0] = a
+    out[:, 1] = b
+    return out
 
 
 def _cluster_bounds(xy: np.ndarray, angle_increment: float, jump_min: float,
@@ -211,7 +220,8 @@ def nearest_index(xy: np.ndarray, se: np.ndarray, r: np.ndarray | None = None) -
     rmin = np.minimum.reduceat(r, bounds[:-1] if bounds[-1] == len(r) else bounds)[::2]
     # ... and the first beam of the cluster that attains it: every beam from the first
     # cluster's start to the last one's stop gets its cluster's minimum (NaN in the gaps)
-    level = np.full(2 * len(start) - 1, np.nan)
+    level = np.empty(2 * len(start) - 1)
+    level[1::2] = np.nan
     level[::2] = rmin
     at_min = start[0] + (r[start[0]:stop[-1]] == level.repeat(bounds[1:] - bounds[:-1])).nonzero()[0]
     return at_min[at_min.searchsorted(start)]
@@ -336,7 +346,7 @@ def block_pair_proposals(anchors: np.ndarray, centres: np.ndarray, spacing_tol: 
     cy = 0.5 * ((ay[ik] - ca * uy) + (ay[jk] - cb * uy))
     # pairs of clusters roughly along one ray make faces seen too obliquely to report
     keep = (np.abs(cx * uy - cy * ux) / np.hypot(cx, cy) >= _cos_deg(max_view_deg)).nonzero()[0]
-    return np.stack([cx[keep], cy[keep]], axis=1), np.stack([ux[keep], uy[keep]], axis=1)
+    return _columns(cx[keep], cy[keep]), _columns(ux[keep], uy[keep])
 
 
 @functools.lru_cache(maxsize=8)

@@ -353,7 +353,7 @@ class ICPDetector:
         # back to SE(2): with every point at z = 0, open3d's 3D solution may include a turn
         # about an in-plane axis (a mirror image in 2D); its final correspondences fix the
         # 2D pose exactly (one closed-form Kabsch step in the plane per face)
-        group = np.repeat(np.arange(len(kept)), [len(i) for i in seen])
+        group = np.arange(len(kept)).repeat([len(i) for i in seen])
         body = _inverse_all(_kabsch_2d_grouped(pts[np.concatenate(seen)], self._model_2d[np.concatenate(model)],
                                                group, len(kept)))
         cos, sin = np.cos(body[:, 2]), np.sin(body[:, 2])
@@ -368,7 +368,8 @@ class ICPDetector:
         # behind and the clutter around the pallet), but not just behind it: the scanner
         # never sees the back of the back blocks, and a wall there would pull the model in
         inside = (qx > -0.03) & (qx < PALLET_LENGTH - 0.03) & (np.abs(qy) < PALLET_WIDTH / 2 + 0.03)
-        dist = np.full(inside.shape, np.inf)
+        dist = np.empty(inside.shape)
+        dist.fill(np.inf)
         dist[inside] = block_distance(qx[inside], qy[inside])
         good = dist < cfg.inlier_distance                   # (inf outside the footprint)
         n_in, n_good = np.add.reduce(inside, axis=1), np.add.reduce(good, axis=1)
@@ -480,7 +481,7 @@ class ICPDetector:
         n = d[:, ::-1] * _TURN
         n[np.add.reduce(n * c, axis=1) > 0] *= -1          # face normal: towards the sensor side
         yaw = np.arctan2(n[:, 1], n[:, 0]).tolist()
-        order = np.argsort(-score, kind="stable").tolist()
+        order = (-score).argsort(kind="stable").tolist()
         r2 = self.config.nms_radius ** 2
         score, xy = score.tolist(), c.tolist()             # a few faces: plain Python
         kept: list[int] = []
