@@ -405,3 +405,42 @@ def test_written_npz_follows_the_umask(tmp_path):
     finally:
         os.umask(old)
     assert stat.S_IMODE(path.stat().st_mode) == 0o644
+
+
+# -- outputs that collide ----------------------------------------------------------------
+
+@pytest.mark.parametrize("argv, expected", [
+    (["run", "--dataset", "npz:{tmp}/s.npz", "--json", "{tmp}/o", "--detections", "{tmp}/o"],
+     "--detections {tmp}/o: the same file as --json {tmp}/o"),
+    (["run", "--dataset", "npz:{tmp}/s.npz", "--json", "{tmp}/o", "--report", "{tmp}/./o"],
+     "--report {tmp}/./o: the same file as --json {tmp}/o"),
+    (["compare", "--detectors", "lines", "--dataset", "npz:{tmp}/s.npz", "--json", "{tmp}/o", "--report", "{tmp}/o"],
+     "--report {tmp}/o: the same file as --json {tmp}/o"),
+    (["run", "--dataset", "npz:{tmp}/s.npz", "--json", "{tmp}/s.npz"], "--json {tmp}/s.npz: is the input {tmp}/s.npz"),
+    (["run", "--dataset", "npz:{tmp}", "--json", "{tmp}/o", "--detections", "{tmp}/s.npz"],
+     "--detections {tmp}/s.npz: is the input {tmp}/s.npz"),
+    (["record", "--dataset", "npz:{tmp}/s.npz", "--out", "{tmp}/s.npz", "--frames", "2"],
+     "--out {tmp}/s.npz: is the input {tmp}/s.npz; it would overwrite the data being read"),
+    (["inspect", "npz:{tmp}/s.npz", "--json", "{tmp}/s.npz"], "--json {tmp}/s.npz: is the input"),
+    (["live", "--dataset", "npz:{tmp}/s.npz", "--detector", "lines", "--json", "{tmp}/s.npz"],
+     "--json {tmp}/s.npz: is the input"),
+])
+def test_outputs_that_collide(cli, tmp_path, argv, expected):
+    """Each ran: one output silently replaced the other, or the input .npz was overwritten
+    (record --frames 2 cut it to 2 frames; run --json put JSON in its place)."""
+    before = static_npz(tmp_path / "s.npz").read_bytes()
+    argv = [a.format(tmp=tmp_path) for a in argv]
+    code, _, err = cli(*argv, *(["--quiet"] if argv[0] in ("run", "compare") else []))
+    assert code == 2
+    one_error_line(err, argv[0], expected.format(tmp=tmp_path))
+    assert (tmp_path / "s.npz").read_bytes() == before and not (tmp_path / "o").exists()
+
+
+def test_report_onto_its_results(cli, tmp_path):
+    static_npz(tmp_path / "s.npz")
+    assert cli("run", "--dataset", f"npz:{tmp_path}/s.npz", "--quiet", "--json", tmp_path / "r.json")[0] == 0
+    before = (tmp_path / "r.json").read_text()
+    code, _, err = cli("report", tmp_path / "r.json", "--out", tmp_path / "r.json")
+    assert code == 2
+    one_error_line(err, "report", f"--out {tmp_path}/r.json: the same file as RESULTS.json {tmp_path}/r.json")
+    assert (tmp_path / "r.json").read_text() == before

@@ -56,3 +56,36 @@ def write_json(path: str | os.PathLike, data) -> Path:
         tmp.unlink(missing_ok=True)
         raise UserError(f"{path}: cannot write: {exc.strerror}") from None
     return path
+
+
+def _input_files(dataset: str | None) -> list[Path]:
+    """The files a file-based dataset spec reads (npz file or folder, bag, capture)."""
+    kind, _, arg = (dataset or "").partition(":")
+    path = Path(arg.partition("#")[0] if kind == "rosbag" else arg)
+    if kind not in ("npz", "rosbag", "s3000") or not arg or not path.exists():
+        return []
+    if path.is_dir():
+        return sorted(path.glob("*.npz")) if kind == "npz" else [path]
+    return [path] + ([path.with_name(path.name + ".times")] if kind == "s3000" else [])
+
+
+def check_distinct(outputs: dict[str, str | os.PathLike | None], dataset: str | None = None) -> None:
+    """Two outputs on one path lose one of them silently; an output on an input file
+    overwrites the data being read. Both are refused before any work."""
+    def key(p):
+        return os.path.realpath(os.path.expanduser(os.fspath(p)))
+
+    seen: dict[str, str] = {}
+    for flag, path in outputs.items():
+        if not path:
+            continue
+        k = key(path)
+        if k in seen:
+            raise UserError(f"{flag} {path}: the same file as {seen[k]}; give each output its own name")
+        seen[k] = f"{flag} {path}"
+    inputs = {key(f): f for f in _input_files(dataset)}
+    for k, what in seen.items():
+        if k in inputs:
+            raise UserError(f"{what}: is the input {inputs[k]}; it would overwrite the data being read")
+        if any(k.startswith(i + os.sep) for i in inputs if os.path.isdir(i)):   # a ROS 2 bag folder
+            raise UserError(f"{what}: is inside the input folder of {dataset}; it would change the data being read")

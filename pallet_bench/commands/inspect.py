@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import json
 
-from .common import write_json
+from .common import check_distinct, write_json
 
 
 def add_parser(sub) -> None:
@@ -17,6 +17,7 @@ def add_parser(sub) -> None:
 def main(args) -> int:
     from ..sources import open_dataset, summarize
 
+    check_distinct({"--json": args.json}, args.dataset)
     summary = summarize(open_dataset(args.dataset, seed=args.seed))
     print(json.dumps(summary, indent=2))
     if args.json:

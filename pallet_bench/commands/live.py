@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from .common import add_dataset, add_detector_settings, check_writable, write_json
+from .common import add_dataset, add_detector_settings, check_distinct, check_writable, write_json
 
 
 def add_parser(sub) -> None:
@@ -83,6 +83,7 @@ def _main(args) -> int:
 
     if args.frames is not None and args.frames < 1:
         raise ConfigError(f"--frames {args.frames}: expected a positive number")
+    check_distinct({"--json": args.json, "--trace": args.trace}, args.dataset)
     _, detector = load_detector(args.detector, parse_settings(args.settings, args.config))
     tracker_config = TrackerConfig(**LIVE_TRACKER_LIMITS)
     ego = _egomotion(args.egomotion)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import sys
 
-from .common import add_dataset, check_writable
+from .common import add_dataset, check_distinct, check_writable
 
 
 def add_parser(sub) -> None:
@@ -28,6 +28,7 @@ def main(args) -> int:
 
     if args.frames is not None and args.frames < 1:
         raise ConfigError(f"--frames {args.frames}: expected a positive number")
+    check_distinct({"--out": args.out, "--raw": args.raw}, args.dataset)
     out = check_writable(args.out)
     options = {}
     if args.raw:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .common import check_writable
+from .common import check_distinct, check_writable
 
 
 def add_parser(sub) -> None:
@@ -19,7 +19,9 @@ def main(args) -> int:
     from ..report import load_results, write_report
 
     results = load_results(args.results)
-    out = check_writable(args.out or Path(args.results).with_suffix(".html"))
+    out = args.out or Path(args.results).with_suffix(".html")
+    check_distinct({"RESULTS.json": args.results, "--out": out})
+    out = check_writable(out)
     path = write_report(results, out)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB, {len(results)} detector{'s' if len(results) > 1 else ''})")
     return 0

@@ -13,7 +13,7 @@ import shlex
 import sys
 
 from ..errors import ConfigError, UserError
-from .common import DEFAULT_DATASET, add_dataset, add_detector_settings, check_writable, write_json
+from .common import DEFAULT_DATASET, add_dataset, add_detector_settings, check_distinct, check_writable, write_json
 
 # The project's best detector on the default suite, by measurement: `pallet-bench compare
 # --detectors frcnn,lines,icp --dataset sim:standard` gave AP 0.875 / 0.856 / 0.636 and MOTA
@@ -66,6 +66,8 @@ def resolve_outputs(args) -> tuple[str | None, str | None]:
     json_path, report_path = args.json, args.report
     if not json_path and not report_path:
         json_path, report_path = DEFAULT_JSON, DEFAULT_REPORT
+    check_distinct({"--json": json_path, "--report": report_path, "--detections": getattr(args, "detections", None)},
+                   args.dataset)
     for path in (json_path, report_path, getattr(args, "detections", None)):
         if path:
             check_writable(path)
