@@ -444,3 +444,15 @@ def test_report_onto_its_results(cli, tmp_path):
     assert code == 2
     one_error_line(err, "report", f"--out {tmp_path}/r.json: the same file as RESULTS.json {tmp_path}/r.json")
     assert (tmp_path / "r.json").read_text() == before
+
+
+def test_frcnn_negative_threads():
+    """threads=-1 reached torch.set_num_threads: an internal error."""
+    pytest.importorskip("torch")
+    from pallet_bench.detection import make_config
+    from pallet_bench.errors import ConfigError
+
+    config = pytest.importorskip("pallet_bench_frcnn.config")
+    with pytest.raises(ConfigError, match=r"threads must be >= 0 \(0 = torch's own setting\), not -1"):
+        make_config(config.FrcnnConfig, {"threads": "-1"})
+    assert make_config(config.FrcnnConfig, {"threads": "2"}).threads == 2

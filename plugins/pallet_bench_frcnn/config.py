@@ -41,6 +41,8 @@ class FrcnnConfig:
             raise ValueError("pose_min_score must lie in [0, 1] and pose_box_pad_px be >= 0")
         if not 0.0 <= self.score_min <= 1.0:
             raise ValueError("score_min must lie in [0, 1]")
+        if self.threads < 0:   # torch.set_num_threads raised on it in the first frame's setup
+            raise ValueError(f"threads must be >= 0 (0 = torch's own setting), not {self.threads}")
 
 
 @dataclass(frozen=True)
