@@ -456,3 +456,31 @@ def test_frcnn_negative_threads():
     with pytest.raises(ConfigError, match=r"threads must be >= 0 \(0 = torch's own setting\), not -1"):
         make_config(config.FrcnnConfig, {"threads": "-1"})
     assert make_config(config.FrcnnConfig, {"threads": "2"}).threads == 2
+
+
+# -- /dev/stdout and other non-files as outputs ------------------------------------------
+
+def test_json_to_dev_stdout_redirected_to_a_file(tmp_path):
+    """--json /dev/stdout: the JSON went through a second descriptor (or was renamed over
+    /dev/stdout's target), so a redirected stdout lost the table or the JSON. Now both
+    are there, in order; a temp-and-rename output (record) refuses a device."""
+    import subprocess
+    import sys
+
+    static_npz(tmp_path / "s.npz")
+    with open(tmp_path / "out.txt", "w") as fh:
+        p = subprocess.run([sys.executable, "-m", "pallet_bench.cli", "run", "--dataset", f"npz:{tmp_path}/s.npz",
+                            "--quiet", "--json", "/dev/stdout", "--detections", "/dev/stdout"],
+                           stdout=fh, stderr=subprocess.PIPE, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    text = (tmp_path / "out.txt").read_text()
+    assert text.count('"frame": ') == 6
+    assert text.index("pallet-bench results") < text.index('"schema"') < text.index("results: /dev/stdout")
+
+
+def test_atomic_output_onto_a_device(cli, tmp_path):
+    static_npz(tmp_path / "s.npz")
+    code, _, err = cli("record", "--dataset", f"npz:{tmp_path}/s.npz", "--out", "/dev/null")
+    assert code == 2
+    one_error_line(err, "record", "/dev/null: not a regular file (a device or pipe); give a file name")
+    assert cli("run", "--dataset", f"npz:{tmp_path}/s.npz", "--quiet", "--json", "/dev/null")[0] == 0

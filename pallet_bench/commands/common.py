@@ -24,11 +24,36 @@ def add_detector_settings(p) -> None:
     p.add_argument("--config", metavar="FILE.toml", help="detector settings from a TOML file")
 
 
-def check_writable(path: str | os.PathLike) -> Path:
-    """Fail early, before a long run, when an output path cannot be written."""
+def _stream(path: Path) -> bool:
+    """A device or pipe, or /dev/stdout and the like even when redirected to a file: written
+    in place, never replaced (that would swap the node, or the shell's file, for a new one)."""
+    if str(path).startswith(("/dev/", "/proc/self/fd/")) and path.exists():
+        return True
+    return path.exists() and not path.is_file() and not path.is_dir()
+
+
+def std_stream(path):
+    """sys.stdout / sys.stderr for their /dev and /proc names, else None. Writing them
+    through a second descriptor would race Python's buffer (and, redirected to a file,
+    overwrite at its own offset)."""
+    import sys
+
+    return {"/dev/stdout": sys.stdout, "/proc/self/fd/1": sys.stdout,
+            "/dev/stderr": sys.stderr, "/proc/self/fd/2": sys.stderr}.get(os.fspath(path))
+
+
+def check_writable(path: str | os.PathLike, stream_ok: bool = False) -> Path:
+    """Fail early, before a long run, when an output path cannot be written. `stream_ok`:
+    the output is written in place, so a device or pipe will do."""
     if str(path) == "-":   # not stdout: the tables and progress go there
         raise UserError("'-': output to stdout is not supported here; give a file name")
     path = Path(path)
+    if _stream(path):
+        if stream_ok:
+            return path
+        # this output is written to a temporary name and renamed over the path: that would
+        # replace the device node (as root, /dev/stdout itself)
+        raise UserError(f"{path}: not a regular file (a device or pipe); give a file name")
     parent = path.parent if str(path.parent) else Path(".")
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -46,12 +71,27 @@ def check_writable(path: str | os.PathLike) -> Path:
 
 
 def write_json(path: str | os.PathLike, data) -> Path:
-    """Write JSON atomically (temporary file, then rename)."""
-    path = check_writable(path)
-    tmp = path.with_name(f".{path.name}.tmp")
+    """Write JSON atomically (temporary file, then rename), or in place to a device or
+    pipe such as /dev/stdout; through a symlink, to the file it points at."""
+    path = check_writable(path, stream_ok=True)
+    text = json.dumps(data, indent=2, allow_nan=False) + "\n"
+    if _stream(path):
+        std = std_stream(path)
+        try:
+            if std is not None:   # through Python's own stream: in order with what it printed
+                std.write(text)
+                std.flush()
+            else:
+                with open(path, "w") as fh:
+                    fh.write(text)
+        except OSError as exc:
+            raise UserError(f"{path}: cannot write: {exc.strerror}") from None
+        return path
+    target = Path(os.path.realpath(path))
+    tmp = target.with_name(f".{target.name}.tmp")
     try:
-        tmp.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
-        os.replace(tmp, path)
+        tmp.write_text(text)
+        os.replace(tmp, target)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
         raise UserError(f"{path}: cannot write: {exc.strerror}") from None
@@ -77,7 +117,7 @@ def check_distinct(outputs: dict[str, str | os.PathLike | None], dataset: str | 
 
     seen: dict[str, str] = {}
     for flag, path in outputs.items():
-        if not path:
+        if not path or _stream(Path(path)):   # /dev/stdout twice is a choice, not a collision
             continue
         k = key(path)
         if k in seen:

@@ -68,9 +68,9 @@ def resolve_outputs(args) -> tuple[str | None, str | None]:
         json_path, report_path = DEFAULT_JSON, DEFAULT_REPORT
     check_distinct({"--json": json_path, "--report": report_path, "--detections": getattr(args, "detections", None)},
                    args.dataset)
-    for path in (json_path, report_path, getattr(args, "detections", None)):
+    for path, stream_ok in ((json_path, True), (report_path, False), (getattr(args, "detections", None), True)):
         if path:
-            check_writable(path)
+            check_writable(path, stream_ok)
     return json_path, report_path
 
 

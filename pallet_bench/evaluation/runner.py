@@ -336,8 +336,11 @@ def run_job(job: Job, *, spec: DetectorSpec | None = None, detector=None,
 
     logs, trackers, failures, ego_ms = [], {}, [], []
     progress = _Progress(emit, job.detector)
+    from ..commands.common import std_stream
+
+    std = std_stream(job.detections_path) if job.detections_path else None
     try:  # line-buffered, straight to the final name: a crash keeps every finished frame
-        out = open(job.detections_path, "w", buffering=1) if job.detections_path else None
+        out = std or (open(job.detections_path, "w", buffering=1) if job.detections_path else None)
     except OSError as exc:
         raise UserError(f"{job.detections_path}: cannot write: {exc.strerror}") from None
     try:
@@ -350,7 +353,7 @@ def run_job(job: Job, *, spec: DetectorSpec | None = None, detector=None,
                 trackers[seq.name] = tracker
         progress.flush()
     finally:
-        if out is not None:
+        if out is not None and out is not std:
             out.close()
 
     if frames_hash(sequences) != fed_hash:
