@@ -484,3 +484,23 @@ def test_atomic_output_onto_a_device(cli, tmp_path):
     assert code == 2
     one_error_line(err, "record", "/dev/null: not a regular file (a device or pipe); give a file name")
     assert cli("run", "--dataset", f"npz:{tmp_path}/s.npz", "--quiet", "--json", "/dev/null")[0] == 0
+
+
+# -- PDT-like trees ----------------------------------------------------------------------
+
+@pytest.mark.parametrize("variables, expected", [
+    ({"ScanRanges": np.array(["abc"] * 3), "x": np.zeros(3), "y": np.zeros(3)},
+     "variable 'ScanRanges' holds <U3 values, expected numbers"),
+    ({k: np.full((6, 761), np.nan) for k in ("ScanRanges", "x", "y")},
+     "variable 'ScanRanges' has no valid return (all NaN or <= 0.05 m)"),
+])
+def test_pdt_trajectory_file_damaged(cli, tmp_path, variables, expected):
+    """Text in ScanRanges was an internal error (a float conversion); all-NaN ran as
+    frames without a single point."""
+    sio = pytest.importorskip("scipy.io")
+    folder = tmp_path / "Pallet_Detection" / "AllData" / "TrajectoryDataset"
+    folder.mkdir(parents=True)
+    sio.savemat(folder / "PalletPositionPaths1.mat", variables)
+    code, _, err = cli("inspect", f"pdt:{tmp_path}")
+    assert code == 2
+    one_error_line(err, "inspect", f"PalletPositionPaths1.mat: {expected}")

@@ -157,6 +157,9 @@ def read_mat(path: str | os.PathLike, *names: str) -> dict[str, np.ndarray]:
     missing = [n for n in names if n not in arrays]
     if missing:
         raise DatasetError(f"{path}: no variable '{missing[0]}' (has: {', '.join(sorted(arrays)) or 'none'})")
+    for n in names:   # text where numbers belong failed later in a float conversion (an internal error)
+        if np.asarray(arrays[n]).dtype.kind in "USV":
+            raise DatasetError(f"{path}: variable '{n}' holds {np.asarray(arrays[n]).dtype} values, expected numbers")
     return {n: arrays[n] for n in names}
 
 
@@ -494,6 +497,8 @@ def _read_paths(path: Path) -> list[np.ndarray]:
                            f"({PATHS_PER_FILE} paths x frames, {BEAMS})")
     if x.shape != r.shape or y.shape != r.shape:
         raise DatasetError(f"{path}: variables 'x', 'y' have shapes {x.shape}, {y.shape}; 'ScanRanges' has {r.shape}")
+    if not np.any(r > RANGE_MIN):   # NaN compares false: all-NaN ran as frames without a point
+        raise DatasetError(f"{path}: variable 'ScanRanges' has no valid return (all NaN or <= {RANGE_MIN} m)")
     # the stored x, y must agree with the beam angles we assume (-95..95 deg, 0.25 deg)
     ok = r > RANGE_MIN
     angles = ANGLE_MIN + ANGLE_INCREMENT * np.arange(BEAMS)
