@@ -504,3 +504,22 @@ def test_pdt_trajectory_file_damaged(cli, tmp_path, variables, expected):
     code, _, err = cli("inspect", f"pdt:{tmp_path}")
     assert code == 2
     one_error_line(err, "inspect", f"PalletPositionPaths1.mat: {expected}")
+
+
+def test_capture_at_another_baud(cli, tmp_path):
+    """s3000:FILE.bin@BAUD tried to open the capture as a serial port ('Inappropriate ioctl
+    for device'); a capture made at 115200 could only replay with 500000's byte times."""
+    import json
+
+    path = capture(tmp_path / "c.bin", times=[10.0 + 0.14 * k for k in range(12)])
+    length = len(path.read_bytes()) // 12
+    for baud in (500000, 115200):
+        code, _, err = cli("run", "--dataset", f"s3000:{path}@{baud}", "--quiet", "--json", tmp_path / f"{baud}.json",
+                           "--detections", tmp_path / f"{baud}.jsonl")
+        assert code == 0, err
+        first = json.loads((tmp_path / f"{baud}.jsonl").read_text().splitlines()[0])
+        # stamp = last byte - (length - 1) byte times - the nominal 60 ms period
+        assert first["stamp"] == pytest.approx(10.0 - (length - 1) * 10 / baud - 0.06, abs=2e-6)
+    code, _, err = cli("inspect", f"s3000:{path}@123")
+    assert code == 2
+    one_error_line(err, "inspect", "unsupported baud rate 123")

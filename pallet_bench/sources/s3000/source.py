@@ -61,8 +61,13 @@ class S3000Source(Source):
         self.stamps_adjusted = 0
         self.protocols: set[str] = set()
         p = Path(arg)
+        if not p.is_file() and "@" in arg and Path(arg.rpartition("@")[0]).is_file():
+            # FILE.bin@BAUD: a capture made at another baud; its byte times (the stamps) need it
+            p, baud = Path(arg.rpartition("@")[0]), parse_device(arg)[1]
+        else:
+            baud = DEFAULT_BAUD
         if p.is_file():
-            self.capture, self.device, self.baud = p, None, DEFAULT_BAUD
+            self.capture, self.device, self.baud = p, None, baud
             if raw:
                 raise DatasetError(f"{spec}: is already a raw capture; --raw needs a live s3000:DEVICE")
             self.name = p.stem
