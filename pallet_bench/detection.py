@@ -158,6 +158,10 @@ def parse_settings(pairs: list[str] | None, toml_file: str | None = None) -> dic
         table = data.get("detector", data)
         if not isinstance(table, dict):
             raise ConfigError(f"{toml_file}: 'detector' must be a table of settings, got {table!r}")
+        others = sorted(set(data) - {"detector"}) if "detector" in data else []
+        if others:   # silently ignored before, e.g. a [tracker] table
+            raise ConfigError(f"{toml_file}: only the [detector] table is read, not {', '.join(others)} "
+                              f"(tracker settings: --track key=value)")
         out.update(table)
     for pair in pairs or []:
         if "=" not in pair:

@@ -33,6 +33,7 @@ def static_npz(path, T=6, N=181, **extra):
     ("samples = true\n", "setting samples = True: expected int"),
     ("faces = 5\n", "setting faces = 5: expected a list"),
     ('detector = "lines"\n', "'detector' must be a table of settings"),
+    ("[detector]\nmax_range = 5.0\n[tracker]\nwindow = 3\n", "only the [detector] table is read, not tracker"),
 ])
 def test_config_value_of_the_wrong_type(cli, tmp_path, toml, expected):
     (tmp_path / "c.toml").write_text(toml)
