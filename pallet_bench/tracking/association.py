@@ -36,13 +36,21 @@ def nms(xy: np.ndarray, scores: np.ndarray, radius: float) -> np.ndarray:
     """Greedy non-maximum suppression: indices of the detections kept, best score first
     (ties: input order). A detection is suppressed when it lies closer than `radius` to a
     kept, better one (i.e. its footprint overlaps by more than the overlap threshold)."""
-    m = xy.shape[0]
+    keep = nms_rows(np.ascontiguousarray(xy.T), scores, radius)
+    return np.arange(xy.shape[0]) if keep is None else keep
+
+
+def nms_rows(xy: np.ndarray, scores: np.ndarray, radius: float) -> np.ndarray | None:
+    """`nms` of the points xy (2+, m) (rows x, y, ...), or None when it keeps them all
+    (the usual frame; what the tracker calls)."""
+    m = xy.shape[1]
     if m <= 1:
-        return np.arange(m)
-    x, y = xy[:, 0], xy[:, 1]
-    close = (x[:, None] - x) ** 2 + (y[:, None] - y) ** 2 < radius * radius
+        return None
+    d = xy[:2, :, None] - xy[:2, None, :]   # dx, dy of every pair in one call
+    d *= d
+    close = d[0] + d[1] < radius * radius
     if np.count_nonzero(close) == m:  # the usual case: nothing overlaps (only the diagonal)
-        return np.arange(m)
+        return None
     order = np.argsort(-scores, kind="stable")
     close = close[order][:, order]
     alive = np.ones(m, bool)
@@ -56,15 +64,16 @@ def nms(xy: np.ndarray, scores: np.ndarray, radius: float) -> np.ndarray:
 
 def assign(cost: np.ndarray, allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Minimum-cost one-to-one assignment of rows (tracks) to columns (detections)
-    among the `allowed` pairs (the gate). Returns matched (rows, cols)."""
+    among the `allowed` pairs (the gate). Returns matched (rows, cols), rows ascending."""
     if cost.size == 0:
         return np.zeros(0, np.intp), np.zeros(0, np.intp)
-    n = np.count_nonzero(allowed)
-    if (n == np.count_nonzero(np.logical_or.reduce(allowed, 0))
-            and n == np.count_nonzero(np.logical_or.reduce(allowed, 1))):
-        # as many allowed pairs as rows and as columns with one: no track competes for a
-        # detection and vice versa, the gate alone decides (counts cost less than sums)
-        return np.nonzero(allowed)
+    rows, cols = allowed.nonzero()
+    rl, cl = rows.tolist(), cols.tolist()
+    if len(set(rl)) == len(rl) and len(set(cl)) == len(cl):
+        # no row and no column with two allowed pairs: no track competes for a detection
+        # and vice versa, the gate alone decides (sets of ~20 ints cost less than counts
+        # along both axes)
+        return rows, cols
     # larger than any sum of allowed costs: the solver first maximises the number of
     # allowed pairs, then minimises their cost
     big = 1.0 + 2.0 * min(cost.shape) * float(np.max(np.abs(cost[allowed])))

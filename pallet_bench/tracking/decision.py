@@ -31,6 +31,9 @@ from __future__ import annotations
 import numpy as np
 
 ACCEPT, PENDING, REJECT = 1, 0, -1
+# Constants of the per-frame arithmetic are kept as 0-d arrays: a ufunc takes one at about
+# half the overhead of a Python number (no scalar conversion), with the same values.
+_ONE_READ = np.array(1, np.int64)
 
 
 class PaperRule:
@@ -41,6 +44,8 @@ class PaperRule:
         self.inclusive = bool(min_reads_inclusive)
         self.ring = np.zeros((0, self.window))
         self.reads = np.zeros(0, np.int64)
+        self._row_starts = np.zeros(0, np.int64)   # flat index of each row of ring (cached)
+        self._window_0d = np.array(self.window, np.int64)
 
     def add(self, scores: np.ndarray) -> None:
         """New tracks, each born from one read."""
@@ -51,6 +56,14 @@ class PaperRule:
         self.reads = np.concatenate([self.reads, np.ones(k, np.int64)])
 
     def observe(self, rows: np.ndarray, scores: np.ndarray, missed: np.ndarray) -> None:
+        n = self.reads.size
+        if rows.size == n:  # every track read (rows sorted: all of them)
+            if self._row_starts.size != n:
+                self._row_starts = np.arange(n, dtype=np.int64) * self.window
+            # flat put: cheaper than the 2-D fancy assignment, the same slots
+            self.ring.put(self._row_starts + self.reads % self._window_0d, scores)
+            self.reads += _ONE_READ
+            return
         self.ring[rows, self.reads[rows] % self.window] = scores
         self.reads[rows] += 1
 
@@ -81,12 +94,24 @@ class SPRTRule:
         self.miss_llr = float(np.log((1 - pd_pallet) / (1 - pd_clutter)))
         self.clip = float(score_clip)
         self.a1, self.b1 = float(pallet_shape) - 1.0, float(clutter_shape) - 1.0
+        self._lo, self._hi = np.array(self.clip), np.array(1.0 - self.clip)
+        self._a1_0d, self._b1_0d, self._bias_0d = np.array(self.a1), np.array(self.b1), np.array(self.hit_bias)
         self.llr = np.zeros(0)
         self.reads = np.zeros(0, np.int64)
 
     def read_llr(self, scores: np.ndarray) -> np.ndarray:
-        s = np.minimum(np.maximum(scores, self.clip), 1.0 - self.clip)  # np.clip costs twice as much
-        return self.hit_bias + self.a1 * np.log(s) - self.b1 * np.log1p(-s)
+        # hit_bias + a1 log(s) - b1 log1p(-s), in two buffers (the cost is per call)
+        s = np.maximum(scores, self._lo)
+        np.minimum(s, self._hi, out=s)  # np.clip costs twice as much
+        out = np.log(s)
+        out *= self._a1_0d
+        out += self._bias_0d
+        np.negative(s, out=s)
+        np.log1p(s, out=s)
+        if self.b1 != 1.0:  # x * 1.0 is x: the default shape b = 2 skips it
+            s *= self._b1_0d
+        out -= s
+        return out
 
     def add(self, scores: np.ndarray) -> None:
         self.llr = np.concatenate([self.llr, self.read_llr(scores)])

@@ -31,11 +31,22 @@ import numpy as np
 POS, VEL, P00, P01, P11 = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 WIDTH = 15
 _TWO_PI = 2 * np.pi
+# The same constants as 0-d arrays: a ufunc takes one at about half the overhead of a
+# Python float (no scalar conversion); the values, hence the results, are the same.
+PI_0D, TWO_PI_0D, ONE_0D = np.array(np.pi), np.array(_TWO_PI), np.array(1.0)
 
 
 def wrap(a):
     """Angles to [-pi, pi) (pallet.wrap_angle without its asarray, for speed)."""
     return (a + np.pi) % _TWO_PI - np.pi
+
+
+def wrap_in_place(a: np.ndarray) -> None:
+    """`a[...] = wrap(a)`, the same three operations without temporaries (a per-call
+    cost: the filter wraps three times per step)."""
+    np.add(a, PI_0D, out=a)
+    np.remainder(a, TWO_PI_0D, out=a)
+    np.subtract(a, PI_0D, out=a)
 
 
 def transition(dt: float) -> np.ndarray:
@@ -97,39 +108,52 @@ def initial(z: np.ndarray, has_yaw: np.ndarray, pos_std: float, yaw_std: float,
     return s
 
 
+def predict_map(dt: float, accel_std: float, yaw_accel_std: float) -> tuple[np.ndarray, np.ndarray]:
+    """(A, b) of `predict` for this dt (cached; the tracker keeps the last one)."""
+    return _predict_map(round(float(dt), 9), float(accel_std), float(yaw_accel_std))
+
+
 def predict(s: np.ndarray, dt: float, accel_std: float, yaw_accel_std: float) -> np.ndarray:
     """Every column of s (15, n) predicted dt seconds ahead (a new array)."""
-    a, b = _predict_map(round(float(dt), 9), float(accel_std), float(yaw_accel_std))
-    s = a @ s + b
-    s[2] = wrap(s[2])
+    return predict_affine(s, *predict_map(dt, accel_std, yaw_accel_std))
+
+
+def predict_affine(s: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """s' = A s + b (a new array) with its yaw row wrapped. One matrix product for all
+    tracks: cheaper than the dozen row operations it stands for. b may be (15, 1) or
+    already spread to s's width (no broadcast: cheaper, the same sums)."""
+    s = np.dot(a, s)   # the same BLAS gemm as a @ s (identical results), less dispatch
+    s += b
+    wrap_in_place(s[2])
     return s
 
 
-def update(s: np.ndarray, z: np.ndarray, has_yaw: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Columns s (15, k) updated with measurements z (3, k) of noise variances r (3, 1);
-    columns without yaw (has_yaw False) update position only. Works in place and
+def update(s: np.ndarray, z: np.ndarray, has_yaw: np.ndarray | None, r: np.ndarray) -> np.ndarray:
+    """Columns s (15, k) updated with measurements z (3, k) of noise variances r (3, 1)
+    (or spread to (3, k): no broadcast, cheaper); columns without yaw (has_yaw False)
+    update position only (has_yaw None: every column has one). Works in place and
     returns s.
 
     Per axis (H = [1, 0]): S = p00 + r, K = [p00, p01] / S, and P' = (I - KH) P, i.e.
     p00' = (1 - k0) p00, p01' = (1 - k0) p01, p11' = p11 - k1 p01. For this optimal gain
     that is algebraically filterpy's Joseph form (I - KH) P (I - KH)^T + K R K^T, at a
     third of the operations; the tests compare the two."""
-    p00, p01 = s[P00], s[P01]
-    nu = z - s[POS]
-    nu[2] = wrap(nu[2])
-    sv = p00 + r
-    k0 = p00 / sv
-    k1 = p01 / sv
-    if np.count_nonzero(has_yaw) < has_yaw.size:
-        k0[2] *= has_yaw
-        k1[2] *= has_yaw
-    s[POS] += k0 * nu
-    s[VEL] += k1 * nu
-    s[2] = wrap(s[2])
-    s[P11] -= k1 * p01
-    a = 1.0 - k0
-    s[P01] *= a
-    s[P00] *= a
+    if not s.flags.c_contiguous:  # the blocks below are views of a contiguous s
+        s[...] = update(np.ascontiguousarray(s), z, has_yaw, r)
+        return s
+    # s as (5, 3, k): position, velocity, p00, p01, p11 blocks; pairs of blocks that get
+    # the same operation (pos/vel += K nu, p00/p01 *= 1 - k0) take one call each: the
+    # cost here is per call, not per element
+    b = s.reshape(5, 3, s.shape[1])
+    nu = z - b[0]
+    wrap_in_place(nu[2])
+    k = b[2:4] / (b[2] + r)   # k[0] = k0 = p00 / S, k[1] = k1 = p01 / S
+    if has_yaw is not None and np.count_nonzero(has_yaw) < has_yaw.size:
+        k[:, 2] *= has_yaw
+    b[0:2] += k * nu
+    wrap_in_place(b[0, 2])
+    b[4] -= k[1] * b[3]
+    b[2:4] *= ONE_0D - k[0]
     return s
 
 
@@ -154,21 +178,50 @@ def face_distances(s: np.ndarray, has_yaw: np.ndarray, zx: np.ndarray, zy: np.nd
     The x and y blocks of every track's covariance are equal (same start, same process
     noise, same measurement noise: P_xy = p I), so in the face frame S = diag(p + r,
     p + r + v) and d2 = across^2 / (p + r) + along^2 / (p + r + v)."""
-    dx = zx[None, :] - s[0, :, None]
-    dy = zy[None, :] - s[1, :, None]
-    c, sn = np.cos(s[2])[:, None], np.sin(s[2])[:, None]
-    across = dx * c + dy * sn
+    de, a2 = face_distances_z(s, has_yaw, np.stack([zx, zy]), pos_var, slide_var)
+    return de[0], de[1], a2
+
+
+def face_distances_z(s: np.ndarray, has_yaw: np.ndarray, z: np.ndarray, pos_var: float,
+                     slide_var: float) -> tuple[np.ndarray, np.ndarray]:
+    """(de, across2): `face_distances` of the measurements z (2+, m) (rows x, y, ...),
+    with d2 and e2 stacked as de (2, n, m) (de[0] = d2, de[1] = e2: the gate compares
+    both in one call); what the tracker calls.
+
+    At tracker sizes (20 x 20) the cost is per NumPy call, and an operation that
+    broadcasts a (n, 1) or (1, m) operand costs 3-5 times a same-shape one; so the
+    per-track terms and the detections' positions are each spread to (n, m) once, by a
+    copy, and everything after is same-shape, pairs of rows taking one call (the same
+    operations on the same values as the formulas in `face_distances`' docstring)."""
+    n, m = s.shape[1], z.shape[1]
     p = s[6] + pos_var
     all_yaw = np.count_nonzero(has_yaw) == has_yaw.size
     v = slide_var if all_yaw else np.where(has_yaw, slide_var, 0.0)
-    a2 = across * across
-    e2 = dx * dx + dy * dy
+    # per track: x, y, cos(yaw), sin(yaw), 1 / (p + v), 1 / p - 1 / (p + v)
+    t = np.empty((6, n))
+    t[0:2] = s[0:2]
+    np.cos(s[2], out=t[2])
+    np.sin(s[2], out=t[3])
+    np.divide(ONE_0D, p + v, out=t[4])
+    np.divide(ONE_0D, p, out=t[5])
+    t[5] -= t[4]
+    buf = np.empty((11, n, m))
+    tt, d, out = buf[0:6], buf[6:8], buf[8:11]   # out: d2, e2, a2
+    tt[...] = t[:, :, None]
+    d[...] = z[:2, None, :]
+    d -= tt[0:2]                      # d[0] = dx, d[1] = dy
+    ca = d * tt[2:4]
+    across = ca[0] + ca[1]            # dx cos + dy sin: off the face line
+    np.multiply(across, across, out=out[2])
+    d *= d
+    np.add(d[0], d[1], out=out[1])    # e2
     # along^2 = e2 - a2: d2 = a2 / p + (e2 - a2) / (p + v) = e2 / (p + v) + a2 (1/p - 1/(p + v))
-    iq = 1.0 / (p + v)
-    d2 = e2 * iq[:, None] + a2 * (1.0 / p - iq)[:, None]
+    prod = out[1:3] * tt[4:6]
+    np.add(prod[0], prod[1], out=out[0])
+    a2 = out[2]
     if not all_yaw:
-        a2 = a2 * has_yaw[:, None]
-    return d2, e2, a2
+        a2 *= has_yaw[:, None]
+    return out[0:2], a2
 
 
 def covariance(col: np.ndarray) -> np.ndarray:

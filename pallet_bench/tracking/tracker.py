@@ -20,7 +20,7 @@ from ..detection import Detection
 from ..errors import ConfigError, DatasetError
 from ..pallet import FACE_800, wrap_angle
 from . import kalman
-from .association import assign, nms, nms_radius
+from .association import assign, nms_radius, nms_rows
 from .decision import ACCEPT, REJECT, make_rule
 
 CANDIDATE, CONFIRMED = 0, 1
@@ -241,6 +241,13 @@ class Tracker:
         self._nms_radius = nms_radius(c.nms_overlap, c.footprint) if c.nms_overlap < 1.0 else 0.0
         self._r = np.array([[c.pos_std ** 2], [c.pos_std ** 2], [c.yaw_std ** 2]])
         self._face_gate = c.slide_std > 0 or c.gate_across > 0
+        # per-step comparison constants as 0-d arrays (cheaper ufunc operands than floats)
+        lo, hi = c.same_pallet_near ** 2, c.same_pallet_depth ** 2 + c.same_pallet_halfwidth ** 2
+        self._ring_mid, self._ring_half = np.array(0.5 * (hi + lo)), np.array(0.5 * (hi - lo))
+        self._gate_chi2, self._gate_d2 = np.array(c.gate_chi2), np.array(c.gate_distance ** 2)
+        self._gate_limits = np.array([c.gate_chi2, c.gate_distance ** 2]).reshape(2, 1, 1)
+        self._pos_var, self._slide_var = np.array(c.pos_std ** 2), np.array(c.slide_std ** 2)
+        self._homogeneous = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
         self.reset()
 
     def reset(self) -> None:
@@ -264,6 +271,10 @@ class Tracker:
         self._fixed_mode: bool | None = None
         self._mem = np.zeros((3, 0))      # fixed-frame faces of expired confirmed tracks (same_pallet_memory)
         self._mem_stamp = np.zeros(0)
+        # the last dt's predict map, its b and R spread to the live tracks' width (a fixed
+        # rate and a steady set of tracks reuse them; no broadcasting in the arithmetic)
+        self._predict_dt, self._predict_ab = None, None
+        self._wide_b, self._wide_r = np.zeros((kalman.WIDTH, 0)), np.zeros((3, 0))
         self.newly_confirmed: list[Track] = []
 
     def all_tracks(self) -> list[Track]:
@@ -308,16 +319,24 @@ class Tracker:
         dt = 0.0 if self._last_stamp is None else stamp - self._last_stamp
         prev_pose = self._pose
         if fixed:
-            px, py, pth = np.asarray(sensor_pose, float).reshape(3).tolist()
+            if type(sensor_pose) is np.ndarray and sensor_pose.shape == (3,) and sensor_pose.dtype.char == "d":
+                px, py, pth = sensor_pose.tolist()   # what ego-motion gives: no conversion needed
+            else:
+                px, py, pth = np.asarray(sensor_pose, float).reshape(3).tolist()
             self._pose = (px, py, pth)
         self._last_stamp = stamp
 
-        z, has_yaw, score = self._measurements(detections)
+        z, has_yaw, score, all_yaw = self._measurements(detections)
         s = self._s
         n, m = s.shape[1], z.shape[1]
 
         if n and dt > 0:
-            s = self._s = kalman.predict(s, dt, *self._accel)
+            if dt != self._predict_dt:
+                self._predict_dt, self._predict_ab = dt, kalman.predict_map(dt, *self._accel)
+                self._wide_b = np.repeat(self._predict_ab[1], n, axis=1)
+            elif self._wide_b.shape[1] != n:
+                self._wide_b = np.repeat(self._predict_ab[1], n, axis=1)
+            s = self._s = kalman.predict_affine(s, self._predict_ab[0], self._wide_b)
         if m and not n and self._mem.shape[1] and c.same_pallet_depth > 0:
             drop = self._inside_remembered(z)
             if drop is not None:
@@ -325,59 +344,77 @@ class Tracker:
                 m = z.shape[1]
         if n and m:
             if self._face_gate:
-                d2, e2, across2 = kalman.face_distances(s, self._has_yaw, z[0], z[1], c.pos_std ** 2,
-                                                       c.slide_std ** 2)
+                de, across2 = kalman.face_distances_z(s, self._has_yaw, z, self._pos_var, self._slide_var)
+                d2, e2 = de[0], de[1]
             else:
                 d2, e2 = kalman.distances(s, z[0], z[1], c.pos_std ** 2)
+                de = None
             if c.same_pallet_depth > 0:
                 drop = self._inside_confirmed(z, e2)
                 if drop is not None:
                     keep = ~drop
                     z, has_yaw, score = z[:, keep], has_yaw[keep], score[keep]
-                    d2, e2 = d2[:, keep], e2[:, keep]
+                    d2, e2, de = d2[:, keep], e2[:, keep], None
                     if self._face_gate:
                         across2 = across2[:, keep]
                     m = z.shape[1]
         if n and m:
-            gate = (d2 <= c.gate_chi2) & (e2 <= c.gate_distance ** 2)
+            if de is not None:  # d2 and e2 stacked: both limits in one comparison
+                within = de <= self._gate_limits
+                gate = within[0] & within[1]
+            else:
+                gate = (d2 <= self._gate_chi2) & (e2 <= self._gate_d2)
             if c.gate_across > 0:
                 gate &= across2 <= c.gate_across ** 2
-            conf = self._state == CONFIRMED
-            if c.confirmed_first and conf.any() and not conf.all() and gate.any():
+            conf = self._state == CONFIRMED if c.confirmed_first else None
+            if conf is not None and conf.any() and not conf.all() and gate.any():
                 rows, cols = self._assign_confirmed_first(d2, gate, conf)
             else:
                 rows, cols = assign(d2, gate)
         else:
             rows = cols = np.zeros(0, np.intp)
-        if rows.size == n and n:  # every track read (rows are sorted: rows == arange(n))
-            zc, hc = z[:, cols], has_yaw[cols]
-            kalman.update(s, zc, hc, self._r)
-            self._has_yaw |= hc
+        # the usual frame, every track read (rows are sorted: rows == arange(n)), takes
+        # the path without masks: nothing can expire (expired None)
+        if rows.size == n and n:
+            zc = z.take(cols, axis=1)   # a quarter of z[:, cols]'s cost
+            if self._wide_r.shape[1] != n:
+                self._wide_r = np.repeat(self._r, n, axis=1)
+            if all_yaw:
+                kalman.update(s, zc, None, self._wide_r)
+                self._has_yaw.fill(True)
+            else:
+                hc = has_yaw[cols]
+                kalman.update(s, zc, hc, self._wide_r)
+                self._has_yaw |= hc
             self._last_read.fill(stamp)
-            read = np.ones(n, bool)
+            self._rule.observe(rows, score[cols], rows[:0])
+            expired = None
         else:
-            read = np.zeros(n, bool)
+            missed = np.ones(n, bool)
             if rows.size:
-                s[:, rows] = kalman.update(s[:, rows], z[:, cols], has_yaw[cols], self._r)
+                s[:, rows] = kalman.update(s.take(rows, axis=1), z.take(cols, axis=1), has_yaw[cols], self._r)
                 self._has_yaw[rows] |= has_yaw[cols]
                 self._last_read[rows] = stamp
-                read[rows] = True
-        self._rule.observe(rows, score[cols], np.nonzero(~read)[0] if rows.size < n else rows[:0])
-        expired = ~read & (stamp - self._last_read > c.timeout + _TIME_EPS) if rows.size < n else read & False
+                missed[rows] = False
+            self._rule.observe(rows, score[cols], np.nonzero(missed)[0] if rows.size < n else rows[:0])
+            expired = missed & (stamp - self._last_read > c.timeout + _TIME_EPS) if rows.size < n else None
 
         if cols.size < m:  # births: a candidate from every detection no track took
             born = np.ones(m, bool)
             born[cols] = False
             k = self._birth(z[:, born], has_yaw[born], score[born], stamp) if born.any() else 0
-            if k:
+            if k and expired is not None:
                 expired = np.concatenate([expired, np.zeros(k, bool)])
 
-        pending = self._state == CANDIDATE
         rejected = None
-        if np.count_nonzero(pending):  # only candidates are judged
+        if np.count_nonzero(self._state) < self._state.size:  # only candidates (state 0) are judged
+            pending = self._state == CANDIDATE
             verdict = self._rule.verdict()
-            accepted = pending & (verdict == ACCEPT) & ~expired
-            rejected = pending & (verdict == REJECT) & ~expired
+            accepted = pending & (verdict == ACCEPT)
+            rejected = pending & (verdict == REJECT)
+            if expired is not None:
+                accepted &= ~expired
+                rejected &= ~expired
             if accepted.any():
                 self._state[accepted] = CONFIRMED
                 for i in np.nonzero(accepted)[0].tolist():
@@ -387,13 +424,15 @@ class Tracker:
             if not rejected.any():
                 rejected = None
 
-        ex = bool(np.count_nonzero(expired))
+        ex = expired is not None and bool(np.count_nonzero(expired))
         if ex:
             keep = ~expired
             self._log.append((stamp, self._ids[keep], self._s[:3, keep], self._has_yaw[keep]))
         else:
             self._log.append((stamp, self._ids, self._s[:3].copy(), self._has_yaw.copy()))
         if ex or rejected is not None:
+            if expired is None:
+                expired = np.zeros(self._state.size, bool)
             self._bury(expired & False if rejected is None else rejected, expired, prev_pose)
         keep_steps = c.history_frames
         if keep_steps and len(self._log) > 2 * keep_steps:  # trim in chunks: amortised O(1)
@@ -404,35 +443,41 @@ class Tracker:
 
     # -- helpers ---------------------------------------------------------------------
     def _measurements(self, detections):
-        """(z (3, m) in the tracking frame, has_yaw (m,), score (m,)) after the score
-        threshold and non-maximum suppression."""
+        """(z (3, m) in the tracking frame, has_yaw (m,), score (m,), every detection has a
+        yaw) after the score threshold and non-maximum suppression."""
         c = self.config
         if not detections:
-            return np.zeros((3, 0)), np.zeros(0, bool), np.zeros(0)
+            return np.zeros((3, 0)), np.zeros(0, bool), np.zeros(0), True
         # (4, m) rows x, y, yaw, score; one list per row is the cheapest way in (yaw None -> nan)
         a = np.array([[d.x for d in detections], [d.y for d in detections], [d.yaw for d in detections],
                       [d.score for d in detections]], dtype=float)
         if c.min_score > 0:
             a = a[:, a[3] >= c.min_score]
         if a.shape[1] > 1 and self._nms_radius > 0:
-            keep = nms(a[:2].T, a[3], self._nms_radius)
-            if keep.size < a.shape[1]:
+            keep = nms_rows(a, a[3], self._nms_radius)
+            if keep is not None and keep.size < a.shape[1]:
                 a = a[:, keep]
         has_yaw = a[2] == a[2]  # not NaN
-        if np.count_nonzero(has_yaw) < has_yaw.size:
+        all_yaw = np.count_nonzero(has_yaw) == has_yaw.size
+        if not all_yaw:
             a[2, ~has_yaw] = 0.0
         if self._pose is None or not a.shape[1]:
-            return a[:3], has_yaw, a[3]
+            return a[:3], has_yaw, a[3], all_yaw
         score = a[3].copy()
         a[3] = 1.0
         px, py, pth = self._pose
         co, si = math.cos(pth), math.sin(pth)
         # one 3 x 4 product on homogeneous columns: half the time of a rotation, then a
-        # translation, and far less than per-row arithmetic at 20 detections
-        z = np.array([[co, -si, 0.0, px], [si, co, 0.0, py], [0.0, 0.0, 1.0, pth + math.pi]]) @ a
-        np.remainder(z[2], 2 * math.pi, out=z[2])
-        z[2] -= math.pi
-        return z, has_yaw, score
+        # translation, and far less than per-row arithmetic at 20 detections. The matrix
+        # is refilled in place (cheaper than a new array); np.dot: the same BLAS gemm as @
+        # (identical results), less dispatch; 0-d operands: cheaper than floats
+        h = self._homogeneous   # [[co, -si, 0, px], [si, co, 0, py], [0, 0, 1, pth + pi]]
+        h[0, 0] = h[1, 1] = co
+        h[0, 1], h[1, 0], h[0, 3], h[1, 3], h[2, 3] = -si, si, px, py, pth + math.pi
+        z = np.dot(h, a)
+        np.remainder(z[2], kalman.TWO_PI_0D, out=z[2])
+        np.subtract(z[2], kalman.PI_0D, out=z[2])
+        return z, has_yaw, score, all_yaw
 
     @staticmethod
     def _assign_confirmed_first(d2, gate, conf) -> tuple[np.ndarray, np.ndarray]:
@@ -454,11 +499,11 @@ class Tracker:
         confirmed track with a yaw: between `same_pallet_near` and `same_pallet_depth`
         behind its face and within `same_pallet_halfwidth` of its centre line; None when
         none does. `e2` (n, m): squared distances, for a cheap first rejection."""
-        c = self.config
-        lo, hi = c.same_pallet_near ** 2, c.same_pallet_depth ** 2 + c.same_pallet_halfwidth ** 2
         remembered = self._inside_remembered(z)
         # the usual frame: every detection at its own track's face, none in any ring
-        if not (np.abs(e2 - 0.5 * (hi + lo)) <= 0.5 * (hi - lo)).any():
+        ring = e2 - self._ring_mid
+        np.abs(ring, out=ring)
+        if not np.count_nonzero(ring <= self._ring_half):
             return remembered
         conf = (self._state == CONFIRMED) & self._has_yaw
         if not conf.any():

@@ -1,0 +1,156 @@
+"""The tracker's fast paths give the very numbers of the plain formulas they replace
+(bit for bit: the references below are the straightforward NumPy expressions)."""
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from pallet_bench import Detection
+from pallet_bench.tracking import Tracker, TrackerConfig
+from pallet_bench.tracking import kalman
+from pallet_bench.tracking.association import assign, nms, nms_rows
+from pallet_bench.tracking.decision import PaperRule, SPRTRule
+
+
+def _tracks(n, seed=0, yaw_every=1):
+    rng = np.random.default_rng(seed)
+    z = np.vstack([rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), rng.uniform(-np.pi, np.pi, n)])
+    has_yaw = np.arange(n) % yaw_every == 0
+    s = kalman.initial(z, has_yaw, 0.1, 0.1, 1.0, 0.5)
+    s[3:6] = rng.normal(0, 0.5, (3, n))
+    return kalman.predict(s, 0.25, 1.0, 1.0), has_yaw, rng
+
+
+def _update_reference(s, z, has_yaw, r):
+    """The row-by-row update the block form replaces."""
+    wrap = kalman.wrap
+    p00, p01 = s[6:9], s[9:12]
+    nu = z - s[0:3]
+    nu[2] = wrap(nu[2])
+    sv = p00 + r
+    k0, k1 = p00 / sv, p01 / sv
+    k0[2] *= has_yaw
+    k1[2] *= has_yaw
+    s[0:3] += k0 * nu
+    s[3:6] += k1 * nu
+    s[2] = wrap(s[2])
+    s[12:15] -= k1 * p01
+    a = 1.0 - k0
+    s[9:12] *= a
+    s[6:9] *= a
+    return s
+
+
+def test_update_block_form_is_the_row_formulas_exactly():
+    r = np.array([[0.01], [0.01], [0.01]])
+    for n, yaw_every in ((20, 1), (7, 3)):
+        s, _, rng = _tracks(n, yaw_every=yaw_every)
+        z = s[0:3] + rng.normal(0, 0.3, (3, n))
+        z[2] = kalman.wrap(z[2] + 3.0)   # innovations beyond pi: the wrap matters
+        hy = rng.random(n) < 0.7
+        ref = _update_reference(s.copy(), z, hy, r)
+        np.testing.assert_array_equal(kalman.update(s.copy(), z, hy, r), ref)
+        np.testing.assert_array_equal(kalman.update(s.copy(), z, hy, np.repeat(r, n, axis=1)), ref)
+        all_ref = _update_reference(s.copy(), z, np.ones(n, bool), r)
+        np.testing.assert_array_equal(kalman.update(s.copy(), z, None, r), all_ref)
+        wide = np.zeros((15, 2 * n))
+        wide[:, ::2] = s
+        view = wide[:, ::2]   # not contiguous: updated through a copy, written back
+        kalman.update(view, z, hy, r)
+        np.testing.assert_array_equal(wide[:, ::2], ref)
+
+
+def test_predict_with_spread_b_is_the_broadcast_sum_exactly():
+    s, _, _ = _tracks(20)
+    a, b = kalman.predict_map(0.25, 1.0, 1.0)
+    ref = a @ s + b
+    ref[2] = kalman.wrap(ref[2])
+    np.testing.assert_array_equal(kalman.predict_affine(s, a, b), ref)
+    np.testing.assert_array_equal(kalman.predict_affine(s, a, np.repeat(b, 20, axis=1)), ref)
+    np.testing.assert_array_equal(kalman.predict(s, 0.25, 1.0, 1.0), ref)
+
+
+def test_face_distances_are_the_broadcast_formulas_exactly():
+    for yaw_every in (1, 3):
+        s, has_yaw, rng = _tracks(12, seed=3, yaw_every=yaw_every)
+        zx, zy = rng.uniform(-5, 5, 9), rng.uniform(-5, 5, 9)
+        pos_var, slide_var = 0.01, 0.0625
+        # the broadcasting expressions of the tracker before its per-call tuning
+        dx, dy = zx[None, :] - s[0, :, None], zy[None, :] - s[1, :, None]
+        across = dx * np.cos(s[2])[:, None] + dy * np.sin(s[2])[:, None]
+        p = s[6] + pos_var
+        v = np.where(has_yaw, slide_var, 0.0) if yaw_every > 1 else slide_var
+        a2, e2 = across * across, dx * dx + dy * dy
+        iq = 1.0 / (p + v)
+        d2 = e2 * iq[:, None] + a2 * (1.0 / p - iq)[:, None]
+        got = kalman.face_distances(s, has_yaw, zx, zy, pos_var, slide_var)
+        for g, want in zip(got, (d2, e2, a2 * has_yaw[:, None])):
+            np.testing.assert_array_equal(g, want)
+        de, a2z = kalman.face_distances_z(s, has_yaw, np.vstack([zx, zy, zx]), np.array(pos_var),
+                                          np.array(slide_var))
+        np.testing.assert_array_equal(de[0], d2)
+        np.testing.assert_array_equal(de[1], e2)
+        np.testing.assert_array_equal(a2z, a2 * has_yaw[:, None])
+
+
+def test_nms_rows_none_when_all_kept_and_nms_otherwise():
+    far = np.array([[0.0, 1.0, 2.0], [0.0, 0.0, 0.0], [0.1, 0.2, 0.3]])
+    assert nms_rows(far, np.array([0.5, 0.6, 0.7]), 0.35) is None
+    assert nms(far[:2].T, np.array([0.5, 0.6, 0.7]), 0.35).tolist() == [0, 1, 2]
+    near = np.array([[2.0, 2.2, 2.0], [0.0, 0.0, 0.6]])
+    scores = np.array([0.5, 0.9, 0.8])
+    assert nms_rows(near, scores, 0.35).tolist() == nms(near.T, scores, 0.35).tolist() == [1, 2]
+    assert nms_rows(near[:, :1], scores[:1], 0.35) is None
+
+
+def test_assign_shortcut_gives_the_solvers_pairs_on_uncontested_gates():
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        n, m = rng.integers(1, 12, 2)
+        cost = rng.uniform(0, 9, (n, m))
+        allowed = np.zeros((n, m), bool)
+        k = int(rng.integers(0, min(n, m) + 1))
+        allowed[rng.permutation(n)[:k], rng.permutation(m)[:k]] = True   # at most one per row and column
+        rows, cols = assign(cost, allowed)
+        assert np.all(np.diff(rows) > 0)
+        big = 1.0 + 2.0 * min(n, m) * (cost[allowed].max() if k else 0.0)
+        r2, c2 = linear_sum_assignment(np.where(allowed, cost, big))
+        ok = allowed[r2, c2]
+        assert sorted(zip(rows.tolist(), cols.tolist())) == sorted(zip(r2[ok].tolist(), c2[ok].tolist()))
+
+
+def test_paper_rule_all_read_path_fills_the_same_slots():
+    rule = PaperRule(window=4, min_reads=3, accept=0.6, reject=0.35)
+    rng = np.random.default_rng(2)
+    rule.add(rng.random(3))
+    rule.observe(np.array([0, 2]), rng.random(2), np.array([1]))   # the general path: track 1 missed
+    ring, reads = rule.ring.copy(), rule.reads.copy()
+    for _ in range(6):
+        scores = rng.random(3)
+        rule.observe(np.arange(3), scores, np.zeros(0, np.intp))     # every track read
+        ring[np.arange(3), reads % 4] = scores
+        reads += 1
+        np.testing.assert_array_equal(rule.ring, ring)
+        np.testing.assert_array_equal(rule.reads, reads)
+
+
+def test_sprt_read_llr_is_the_formula_exactly():
+    s = np.array([0.0, 0.01, 0.3, 0.574, 0.9, 0.99, 1.0])
+    for b in (2.0, 3.0):
+        rule = SPRTRule(0.01, 0.01, 0.9, 0.8, 0.02, 4.0, b)
+        c = np.minimum(np.maximum(s, rule.clip), 1.0 - rule.clip)
+        np.testing.assert_array_equal(rule.read_llr(s), rule.hit_bias + rule.a1 * np.log(c) - rule.b1 * np.log1p(-c))
+
+
+def test_sensor_pose_as_array_list_or_column_tracks_the_same():
+    rng = np.random.default_rng(4)
+    frames = [[Detection(0.9, 3.0 + rng.normal(0, 0.02), 1.0, 0.2), Detection(0.8, 5.0, -2.0, None)]
+              for _ in range(12)]
+    poses = [(0.1 * k, 0.05 * k, 0.02 * k) for k in range(12)]
+    out = []
+    for form in (np.array, list, lambda p: np.array(p).reshape(3, 1), lambda p: np.array(p, np.float32)):
+        tr = Tracker(TrackerConfig(decision="sprt"))
+        snaps = [repr(tr.step(d, 0.25 * k, form(p)) and tr.snapshots()) for k, (d, p) in enumerate(zip(frames, poses))]
+        out.append((snaps, [t.to_json() for t in tr.all_tracks()]))
+    assert out[0] == out[1] == out[2]
+    assert out[3][1][0]["reads"] == out[0][1][0]["reads"]   # float32 poses: rounded, tracked alike
