@@ -72,6 +72,25 @@ def test_nan_setting(cli, tmp_path, flag):
     one_error_line(err, "run", f"{flag} {key}=nan: expected a number, not NaN")
 
 
+
+@pytest.mark.parametrize("detector,setting,expected", [
+    ("lines", "max_range=-5", "max_range, jump_min"),
+    ("lines", "samples=0", "samples must be >= 8"),
+    ("lines", "min_blocks=100", "min_blocks must be 1, 2 or 3"),
+    ("lines", "max_view_deg=100", "max_view_deg <= 90"),
+    ("icp", "min_support=-5", "min_support must be >= 1"),
+    ("icp", "max_correspondence=-1", "max_correspondence"),
+])
+def test_detector_settings_out_of_range(cli, tmp_path, detector, setting, expected):
+    # they ran and scored nothing (AP 0.000), or failed every frame, without a word
+    if detector == "icp":
+        pytest.importorskip("open3d")
+    static_npz(tmp_path / "s.npz")
+    code, _, err = cli("run", "--detector", detector, "--dataset", f"npz:{tmp_path}/s.npz", "--quiet",
+                       "--json", tmp_path / "o.json", "--set", setting)
+    assert code == 2
+    assert expected in err and "Traceback" not in err
+
 # -- output paths ------------------------------------------------------------------------
 
 @pytest.mark.parametrize("argv", [

@@ -96,6 +96,16 @@ class ICPConfig:
             raise ValueError("line_tol, score_scale, model_step and width_tol must be > 0")
         if self.converged < 0 or self.width_reach < 0:
             raise ValueError("converged and width_reach must be >= 0")
+        if min(self.max_range, self.jump_min, self.jump_ratio, self.block_min, self.spacing_tol,
+               self.max_correspondence, self.inlier_distance, self.nms_radius) <= 0:
+            raise ValueError("max_range, jump_min, jump_ratio, block_min, spacing_tol, max_correspondence, "
+                             "inlier_distance and nms_radius must be > 0")
+        if min(self.block_slack, self.footprint_margin, self.edge_margin, self.ahead_radius) < 0:
+            raise ValueError("block_slack, footprint_margin, edge_margin and ahead_radius must be >= 0")
+        if self.min_support < 1 or self.samples < 8 or not 1 <= self.min_blocks <= 3:
+            raise ValueError("min_support must be >= 1, samples >= 8, min_blocks 1, 2 or 3")
+        if not 0 <= self.view_soft_deg <= self.max_view_deg <= 90:
+            raise ValueError("need 0 <= view_soft_deg <= max_view_deg <= 90")
 
 
 def model_outline(step: float, rows: int = 3, sides: bool = True) -> np.ndarray:

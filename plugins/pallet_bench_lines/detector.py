@@ -106,8 +106,21 @@ class LinesConfig:
         bad = [f for f in self.faces if f not in FACE_MODELS]
         if bad or not self.faces:
             raise ValueError(f"faces must be a subset of {sorted(FACE_MODELS)}, got {self.faces}")
-        if self.line_tol <= 0 or self.score_scale <= 0:
-            raise ValueError("line_tol and score_scale must be > 0")
+        checks = [
+            (min(self.max_range, self.jump_min, self.jump_ratio, self.block_min, self.spacing_tol,
+                 self.line_tol, self.score_scale, self.nms_radius) > 0,
+             "max_range, jump_min, jump_ratio, block_min, spacing_tol, line_tol, score_scale and nms_radius must be > 0"),
+            (min(self.block_slack, self.edge_margin, self.ahead_radius, self.width_tol, self.alike_block,
+                 self.refine_margin) >= 0,
+             "block_slack, edge_margin, ahead_radius, width_tol, alike_block and refine_margin must be >= 0"),
+            (1 <= self.min_blocks <= 3, "min_blocks must be 1, 2 or 3 (a face has three blocks)"),
+            (self.samples >= 8, "samples must be >= 8 (beams judged per face)"),
+            (self.max_refine >= 1 and self.refine_iterations >= 0, "max_refine must be >= 1, refine_iterations >= 0"),
+            (0 <= self.view_soft_deg <= self.max_view_deg <= 90, "need 0 <= view_soft_deg <= max_view_deg <= 90"),
+        ]
+        for ok, msg in checks:
+            if not ok:
+                raise ValueError(msg)
 
 
 
