@@ -9,7 +9,8 @@ a one-slot mailbox; the main thread runs the detector and the tracker on whateve
 newest. When the detector is slower than the sensor, older scans are dropped (counted),
 so the output never lags behind the sensor. On a finite source (`.npz`, a bag, a
 capture) the pipeline runs as fast as it can without dropping anything, or, with
-`realtime=True`, paced at the scans' stamps with the same dropping as live.
+`realtime=True`, paced at the scans' stamps with the same dropping as live (a gap of more
+than `MAX_REPLAY_GAP` = 5 s between stamps, a paused recording, is not waited out).
 
 Latency is measured from the host time the telegram's last byte was read (S3000
 sources give it; for others, the time the reader thread received the scan) to the end
@@ -62,6 +63,9 @@ class Confirmation:
     def line(self) -> str:
         yaw = "none" if self.yaw is None else f"{np.degrees(self.yaw):.1f}"
         return f"t={self.stamp:.3f} id={self.id} x={self.x:.3f} y={self.y:.3f} yaw_deg={yaw}"
+
+
+MAX_REPLAY_GAP = 5.0   # s: a longer gap between stamps is skipped when replaying in real time
 
 
 class _Mailbox:
@@ -196,6 +200,8 @@ class LivePipeline:
                     if t_wall is None or scan.stamp < t_stamp:
                         t_wall, t_stamp = time.monotonic(), scan.stamp
                     delay = t_wall + (scan.stamp - t_stamp) - time.monotonic()
+                    if delay > MAX_REPLAY_GAP:  # a recording paused (or absurd stamps): not waited out
+                        t_wall, t_stamp, delay = time.monotonic(), scan.stamp, 0.0
                     if delay > 0 and stop.wait(delay):
                         break
                 received = last_byte if last_byte is not None else time.monotonic()

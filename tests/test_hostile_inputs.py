@@ -543,3 +543,17 @@ def test_capture_at_another_baud(cli, tmp_path):
     code, _, err = cli("inspect", f"s3000:{path}@123")
     assert code == 2
     one_error_line(err, "inspect", "unsupported baud rate 123")
+
+
+def test_live_realtime_does_not_wait_out_a_gap_in_the_stamps(cli, tmp_path):
+    # stamps 1e300 s apart were an OverflowError in the pacing wait, a gap of 1e9 s a hang; a real pause of hours
+    # in a recording would have been waited out
+    static_npz(tmp_path / "s.npz", stamps=np.array([0.0, 0.1, 1e9, 1e9 + 0.1, 1e9 + 0.2, 1e9 + 0.3]))
+    import time
+
+    t0 = time.monotonic()
+    code, _, err = cli("live", "--dataset", f"npz:{tmp_path}/s.npz", "--detector", "lines", "--realtime",
+                       "--json", tmp_path / "o.json")
+    assert code == 0, err
+    assert time.monotonic() - t0 < 20
+    assert "Traceback" not in err
