@@ -7,6 +7,7 @@ import tempfile
 from pathlib import Path
 
 from ..errors import UserError
+from ..evaluation.records import std_stream
 
 DEFAULT_DATASET = "sim:standard"
 
@@ -30,16 +31,6 @@ def _stream(path: Path) -> bool:
     if str(path).startswith(("/dev/", "/proc/self/fd/")) and path.exists():
         return True
     return path.exists() and not path.is_file() and not path.is_dir()
-
-
-def std_stream(path):
-    """sys.stdout / sys.stderr for their /dev and /proc names, else None. Writing them
-    through a second descriptor would race Python's buffer (and, redirected to a file,
-    overwrite at its own offset)."""
-    import sys
-
-    return {"/dev/stdout": sys.stdout, "/proc/self/fd/1": sys.stdout,
-            "/dev/stderr": sys.stderr, "/proc/self/fd/2": sys.stderr}.get(os.fspath(path))
 
 
 def check_writable(path: str | os.PathLike, stream_ok: bool = False) -> Path:

@@ -13,6 +13,18 @@ from ..errors import DatasetError, UserError
 from ..scan import GroundTruth
 
 
+
+def std_stream(path):
+    """sys.stdout / sys.stderr for their /dev and /proc names, else None: an output (the
+    `--detections` JSONL, the results JSON) given as one of them is written through
+    Python's own stream. Writing them through a second descriptor would race Python's
+    buffer (and, redirected to a file, overwrite at its own offset)."""
+    import os
+    import sys
+
+    return {"/dev/stdout": sys.stdout, "/proc/self/fd/1": sys.stdout,
+            "/dev/stderr": sys.stderr, "/proc/self/fd/2": sys.stderr}.get(os.fspath(path))
+
 @dataclass(frozen=True)
 class TrackSnapshot:
     id: int

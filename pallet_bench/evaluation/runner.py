@@ -44,7 +44,7 @@ from ..detection import Detection, DetectorSpec, config_to_dict
 from ..errors import ConfigError, DatasetError, PluginError, UserError
 from ..scan import GroundTruth, ScanSequence, average_frames, frames_hash
 from .detection import MATCH_RADIUS_M, evaluate_detection, frames_from_logs
-from .records import FrameRecord, SequenceLog
+from .records import FrameRecord, SequenceLog, std_stream
 from .results import SCHEMA
 
 EGOMOTIONS = ("auto", "none", "odometry", "kiss-icp")
@@ -336,8 +336,6 @@ def run_job(job: Job, *, spec: DetectorSpec | None = None, detector=None,
 
     logs, trackers, failures, ego_ms = [], {}, [], []
     progress = _Progress(emit, job.detector)
-    from ..commands.common import std_stream
-
     std = std_stream(job.detections_path) if job.detections_path else None
     try:  # line-buffered, straight to the final name: a crash keeps every finished frame
         out = std or (open(job.detections_path, "w", buffering=1) if job.detections_path else None)
