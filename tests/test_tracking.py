@@ -304,6 +304,26 @@ def test_pallet_moved_while_in_view_is_followed():
     assert max(errs) < 0.15 and errs[-1] < 0.02
 
 
+
+def test_new_fixed_frame_track_at_rest_is_not_thrown_off_by_one_stray_read():
+    # sim:standard seed 2: a young track took one slid, low-score read, gained a velocity
+    # of metres per second from it (a new track's velocity was as uncertain as the
+    # sensor's speed) and coasted off its pallet; in the fixed frame a pallet starts at rest
+    def coast(config):
+        tr = Tracker(config)
+        pose = np.zeros(3)
+        for k in range(3):
+            tr.step([det(3.0, 0.0, np.pi, 0.9)], 0.0625 * k, sensor_pose=pose)
+        tr.step([det(3.0, 0.3, np.pi, 0.1)], 0.1875, sensor_pose=pose)   # one stray read along the face
+        for k in range(4, 12):
+            tr.step([], 0.0625 * k, sensor_pose=pose)
+        return tr.all_tracks()[0].pose_fixed[1]
+
+    assert abs(coast(TrackerConfig())) < 0.15
+    # the sensor frame keeps the vehicle's speed as a new track's velocity uncertainty
+    assert TrackerConfig().sensor_frame_init_velocity_std == 1.0
+    assert abs(coast(TrackerConfig(init_velocity_std=1.0))) > 0.5
+
 # -- contract details --------------------------------------------------------------------
 def test_config_validation_and_cli_coercion():
     with pytest.raises(ConfigError, match="decision"):

@@ -62,7 +62,10 @@ class TrackerConfig:
     yaw_accel_std: float = 1.0       # rad/s^2
     sensor_frame_accel_std: float = 2.0   # m/s^2, the same without ego-motion: the vehicle's own
     sensor_frame_yaw_accel_std: float = 2.0  # manoeuvres (PDT: 0.1-0.55 m steps at 4 Hz)
-    init_velocity_std: float = 1.0   # m/s, a new track's velocity is unknown (sensor moves up to ~2 m/s)
+    init_velocity_std: float = 0.1   # m/s, a new track's velocity in the fixed frame: a pallet at rest
+                                     # (a carried one is followed through accel_std)
+    sensor_frame_init_velocity_std: float = 1.0  # m/s, the same without ego-motion: the vehicle's own
+                                     # motion, unknown at birth (the sensor moves up to ~2 m/s)
     init_yaw_rate_std: float = 0.5   # rad/s
     gate_chi2: float = 9.21          # squared Mahalanobis position gate (99 % for 2 dof)
     gate_distance: float = 1.0       # m, and never farther than this
@@ -97,8 +100,8 @@ class TrackerConfig:
             (0 < self.sprt_score_clip < 0.5, "sprt_score_clip must be in (0, 0.5)"),
             (self.sprt_pallet_shape >= 1 and self.sprt_clutter_shape >= 1,
              "sprt_pallet_shape and sprt_clutter_shape must be >= 1"),
-            (min(self.pos_std, self.yaw_std, self.init_velocity_std, self.init_yaw_rate_std) > 0,
-             "pos_std, yaw_std and init_*_std must be > 0"),
+            (min(self.pos_std, self.yaw_std, self.init_velocity_std, self.sensor_frame_init_velocity_std,
+                 self.init_yaw_rate_std) > 0, "pos_std, yaw_std and the *init_*_std settings must be > 0"),
             (min(self.accel_std, self.yaw_accel_std, self.sensor_frame_accel_std,
                  self.sensor_frame_yaw_accel_std) >= 0, "the *accel_std settings must be >= 0"),
             (self.gate_chi2 > 0 and self.gate_distance > 0, "gate_chi2 and gate_distance must be > 0"),
@@ -541,7 +544,8 @@ class Tracker:
     def _birth(self, z, has_yaw, score, stamp) -> int:
         c = self.config
         k = z.shape[1]
-        cols = kalman.initial(z, has_yaw, c.pos_std, c.yaw_std, c.init_velocity_std, c.init_yaw_rate_std)
+        v0 = c.init_velocity_std if self._fixed_mode else c.sensor_frame_init_velocity_std
+        cols = kalman.initial(z, has_yaw, c.pos_std, c.yaw_std, v0, c.init_yaw_rate_std)
         n = self._s.shape[1]
         self._s = np.concatenate([self._s, cols], axis=1)
         ids = np.arange(self._next_id, self._next_id + k, dtype=np.int64)
