@@ -557,3 +557,35 @@ def test_live_realtime_does_not_wait_out_a_gap_in_the_stamps(cli, tmp_path):
     assert code == 0, err
     assert time.monotonic() - t0 < 20
     assert "Traceback" not in err
+
+
+def test_bag_message_with_damaged_bytes_is_skipped_and_counted(cli, tmp_path, caplog):
+    # it failed the whole topic, discarding every scan read before it
+    pytest.importorskip("rosbags")
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from pallet_bench.sources import open_dataset
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    T = ts.types
+    r = np.full(181, 3.0, np.float32)
+    with Writer(tmp_path / "d.bag") as w:
+        c = w.add_connection("/scan", T["sensor_msgs/msg/LaserScan"].__msgtype__, typestore=ts)
+        for i in range(5):
+            if i == 2:
+                w.write(c, (i + 1) * 10**9, b"\x07\x00\x00")
+                continue
+            header = T["std_msgs/msg/Header"](seq=0, stamp=T["builtin_interfaces/msg/Time"](sec=i + 1, nanosec=0),
+                                              frame_id="laser")
+            m = T["sensor_msgs/msg/LaserScan"](
+                header=header, angle_min=-1.0, angle_max=-1.0 + 0.01 * 180, angle_increment=0.01, time_increment=0.0,
+                scan_time=0.1, range_min=0.0, range_max=10.0, ranges=r, intensities=np.zeros(0, np.float32))
+            w.write(c, (i + 1) * 10**9, ts.serialize_ros1(m, m.__msgtype__))
+    src = open_dataset(f"rosbag:{tmp_path}/d.bag")
+    (seq,) = list(src.sequences())
+    assert len(seq.scans) == 4 and [s.stamp for s in seq.scans] == [1.0, 2.0, 4.0, 5.0]
+    assert src.extra_info()["rosbag"]["corrupt_skipped"] == {"/scan": 1}
+    assert "1 damaged message(s) skipped" in caplog.text
+    code, out, err = cli("inspect", f"rosbag:{tmp_path}/d.bag")
+    assert code == 0 and "Traceback" not in err

@@ -5,7 +5,11 @@ Every `sensor_msgs/LaserScan` topic is one sequence named ``BAGNAME/TOPIC`` (the
 without its leading slash), or only TOPIC with ``#TOPIC``. Scans keep the geometry of
 their message (any beam count, field of view, increment sign). Stamps are the message
 header stamps, or the bag's receive time where a header stamp is zero; a scan whose stamp
-is not later than the previous one is dropped and counted (`duplicates_dropped`).
+is not later than the previous one is dropped and counted (`duplicates_dropped`). A
+message that cannot be decoded (damaged bytes) is skipped and counted
+(`corrupt_skipped`); a topic whose stream breaks off (a damaged chunk) keeps the scans
+read before the break (`truncated_after`, the message count at the break). Both are
+reported by `inspect` and warned about on stderr.
 
 Odometry, where the bag has it, is interpolated to the scan stamps into `Scan.odom`:
 the first `nav_msgs/Odometry` topic, else `/tf` transforms from an `odom` frame to the
@@ -16,6 +20,7 @@ Ground truth is "unknown": a bag says nothing about pallets.
 """
 from __future__ import annotations
 
+import logging
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
@@ -31,6 +36,7 @@ ODOM = "nav_msgs/msg/Odometry"
 TF = "tf2_msgs/msg/TFMessage"
 BASE_FRAMES = ("base_link", "base_footprint")
 ODOM_SLACK_S = 0.2
+log = logging.getLogger(__name__)
 
 
 def _yaw(q) -> float:
@@ -40,6 +46,35 @@ def _yaw(q) -> float:
 def _stamp(header, bag_ns: int) -> float:
     s = header.stamp.sec + header.stamp.nanosec * 1e-9
     return s if s > 0 else bag_ns * 1e-9
+
+
+class _Damage:
+    """What `_decoded` met: messages seen, damaged ones skipped, the error a stream broke off with."""
+
+    def __init__(self):
+        self.seen, self.corrupt, self.broken = 0, 0, None
+
+
+def _decoded(r, conns, damage: _Damage):
+    """(bag time ns, message) of the connections' messages in bag order. A message whose
+    bytes cannot be decoded is skipped and counted; when the stream itself breaks off (a
+    damaged chunk) the iteration ends there, so what was read before is kept."""
+    messages = r.messages(connections=conns)
+    while True:
+        try:
+            c, t, raw = next(messages)
+        except StopIteration:
+            return
+        except Exception as exc:  # noqa: BLE001 - rosbags raises several types for damaged chunks
+            damage.broken = exc
+            return
+        damage.seen += 1
+        try:
+            m = r.deserialize(raw, c.msgtype)
+        except Exception:  # noqa: BLE001 - and several for damaged message bytes
+            damage.corrupt += 1
+            continue
+        yield t, m
 
 
 class RosbagSource(Source):
@@ -53,6 +88,8 @@ class RosbagSource(Source):
         if not self.path.exists():
             raise DatasetError(f"{self.path}: no such bag file or folder")
         self.duplicates_dropped: dict[str, int] = {}
+        self.corrupt_skipped: dict[str, int] = {}
+        self.truncated_after: dict[str, int] = {}
         self.odometry_from: str | None = None
         with self._reader() as r:
             lasers = sorted(c.topic for c in r.connections if c.msgtype == LASER)
@@ -87,16 +124,15 @@ class RosbagSource(Source):
         odom = [c for c in r.connections if c.msgtype == ODOM]
         if odom:
             self.odometry_from = odom[0].topic
-            for c, t, raw in r.messages(connections=odom[:1]):
-                m = r.deserialize(raw, c.msgtype)
+            for t, m in _decoded(r, odom[:1], _Damage()):   # damaged odometry: fewer samples to interpolate
                 p = m.pose.pose
                 rows.append((_stamp(m.header, t), p.position.x, p.position.y, _yaw(p.orientation)))
         else:
             tf = [c for c in r.connections if c.msgtype == TF and c.topic == "/tf"]
             if not tf:                     # messages(connections=[]) would mean every topic
                 return None
-            for c, t, raw in r.messages(connections=tf):
-                for tr in r.deserialize(raw, c.msgtype).transforms:
+            for t, m in _decoded(r, tf, _Damage()):
+                for tr in m.transforms:
                     parent = tr.header.frame_id.lstrip("/")
                     child = tr.child_frame_id.lstrip("/")
                     if parent.endswith("odom") and child in BASE_FRAMES:
@@ -117,9 +153,9 @@ class RosbagSource(Source):
                 scans: list[Scan] = []
                 dropped = 0
                 last = -np.inf
+                damage = _Damage()
                 try:
-                    for c, t, raw in r.messages(connections=conns):
-                        m = r.deserialize(raw, c.msgtype)
+                    for t, m in _decoded(r, conns, damage):
                         stamp = _stamp(m.header, t)
                         if stamp <= last:
                             dropped += 1
@@ -134,12 +170,20 @@ class RosbagSource(Source):
                             range_min=float(m.range_min), range_max=float(m.range_max),
                             intensities=inten if inten.size == ranges.size and ranges.size else None))
                 except DatasetError as exc:
-                    raise DatasetError(f"{self.path} {topic} message {len(scans) + dropped}: {exc}") from None
-                except Exception as exc:  # truncated chunk, bad message bytes
-                    raise DatasetError(f"{self.path}: cannot read {topic} after {len(scans)} scans "
-                                       f"({type(exc).__name__}: {exc})") from None
+                    raise DatasetError(f"{self.path} {topic} message {damage.seen - 1}: {exc}") from None
                 if not scans:
+                    if damage.broken is not None or damage.corrupt:
+                        why = (f"{type(damage.broken).__name__}: {damage.broken}" if damage.broken is not None
+                               else "every message damaged")
+                        raise DatasetError(f"{self.path}: cannot read {topic} ({damage.seen} messages read; {why})")
                     raise DatasetError(f"{self.path}: topic {topic} has no LaserScan message")
+                if damage.corrupt:
+                    self.corrupt_skipped[topic] = damage.corrupt
+                    log.warning("%s %s: %d damaged message(s) skipped", self.path, topic, damage.corrupt)
+                if damage.broken is not None:
+                    self.truncated_after[topic] = damage.seen
+                    log.warning("%s %s: the bag breaks off after %d messages (%s); the %d scans before it are kept",
+                                self.path, topic, damage.seen, type(damage.broken).__name__, len(scans))
                 if any(s.beams == 0 for s in scans):
                     i = next(i for i, s in enumerate(scans) if s.beams == 0)
                     raise DatasetError(f"{self.path} {topic}: scan {i} has 0 beams")
@@ -166,4 +210,5 @@ class RosbagSource(Source):
 
     def extra_info(self) -> dict:
         return {"rosbag": {"topics": self.topics, "odometry": self.odometry_from,
-                           "duplicates_dropped": self.duplicates_dropped}}
+                           "duplicates_dropped": self.duplicates_dropped, "corrupt_skipped": self.corrupt_skipped,
+                           "truncated_after": self.truncated_after}}
