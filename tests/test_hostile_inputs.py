@@ -589,3 +589,12 @@ def test_bag_message_with_damaged_bytes_is_skipped_and_counted(cli, tmp_path, ca
     assert "1 damaged message(s) skipped" in caplog.text
     code, out, err = cli("inspect", f"rosbag:{tmp_path}/d.bag")
     assert code == 0 and "Traceback" not in err
+
+
+def test_plugin_module_that_adds_no_detector_is_named(cli, tmp_path):
+    # `--plugin os` loaded without a word, and the run went on with the built-ins
+    static_npz(tmp_path / "s.npz")
+    code, _, err = cli("run", "--plugin", "os", "--dataset", f"npz:{tmp_path}/s.npz", "--quiet",
+                       "--json", tmp_path / "o.json")
+    assert code == 2
+    one_error_line(err, "run", "--plugin os: TypeError: provides no register_detectors hook")

@@ -122,7 +122,12 @@ def registry_for(plugins: tuple[str, ...] = ()):
             mods.append(importlib.import_module(name))
         except (ImportError, ValueError, TypeError) as exc:   # ValueError: '' or '.x' (a relative name)
             raise ConfigError(f"plugin module '{name}' cannot be imported: {exc}") from None
-    return load_registry(extra_plugins=mods)
+    reg = load_registry(extra_plugins=mods)
+    asked = {m.__name__ for m in mods}
+    for f in reg.failures:   # a module the user named that adds no detector is a mistake worth a word
+        if f.plugin in asked:
+            raise ConfigError(f"--plugin {f.plugin}: {f.error}")
+    return reg
 
 
 def check_options(job: Job) -> None:
