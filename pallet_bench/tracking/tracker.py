@@ -336,8 +336,8 @@ class Tracker:
         if n and dt > 0:
             if dt != self._predict_dt:
                 self._predict_dt, self._predict_ab = dt, kalman.predict_map(dt, *self._accel)
-                self._wide_b = np.repeat(self._predict_ab[1], n, axis=1)
-            elif self._wide_b.shape[1] != n:
+                self._wide_b = self._wide_b[:, :0]   # spread again below
+            if self._wide_b.shape[1] != n:
                 self._wide_b = np.repeat(self._predict_ab[1], n, axis=1)
             s = self._s = kalman.predict_affine(s, self._predict_ab[0], self._wide_b)
         if m and not n and self._mem.shape[1] and c.same_pallet_depth > 0:
