@@ -14,6 +14,19 @@ import numpy as np
 from .pallet import FaceModel
 
 
+def keep_apart(order: list[int], x: list[float], y: list[float], min_dist2: float,
+               eligible: list[bool] | None = None) -> list[int]:
+    """Greedy suppression of a detector's few faces, in plain Python (numpy's per-call cost
+    on N x N arrays is more than the work): the indices of `order` (best first) that lie at
+    least sqrt(`min_dist2`) from every one kept before them; `eligible[i]` False: never kept."""
+    kept: list[int] = []
+    for i in order:
+        if (eligible is None or eligible[i]) and all(
+                (x[k] - x[i]) * (x[k] - x[i]) + (y[k] - y[i]) * (y[k] - y[i]) >= min_dist2 for k in kept):
+            kept.append(i)
+    return kept
+
+
 def point_ranges(xy: np.ndarray) -> np.ndarray:
     """Each point's distance (N,) from the sensor (NaN rows: NaN), as `breakpoint_array`
     and `nearest_index` compute it: a caller that needs both passes it to each (`r=`), and

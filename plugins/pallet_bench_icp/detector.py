@@ -30,7 +30,7 @@ from pallet_bench.errors import require
 from pallet_bench.pallet import BLOCK_DEPTH, FACE_800, PALLET_LENGTH, PALLET_WIDTH, block_rectangles
 from pallet_bench.scan import Scan
 from pallet_bench.segments import (block_pair_proposals, block_runs, breakpoint_array, face_beams, face_regions,
-                                   inner_row_cost, point_ranges, sort_by_x)
+                                   inner_row_cost, keep_apart, point_ranges, sort_by_x)
 
 DEFAULT_THRESHOLD = 0.5
 BEYOND = 0.05            # metres beyond each end of the face that the beam check looks at
@@ -492,15 +492,9 @@ class ICPDetector:
         n[np.add.reduce(n * c, axis=1) > 0] *= -1          # face normal: towards the sensor side
         yaw = np.arctan2(n[:, 1], n[:, 0]).tolist()
         order = (-score).argsort(kind="stable").tolist()
-        r2 = self.config.nms_radius ** 2
-        score, xy = score.tolist(), c.tolist()             # a few faces: plain Python
-        kept: list[int] = []
-        for i in order:
-            x, y = xy[i]
-            if math.isfinite(score[i]) and all((x - xy[k][0]) * (x - xy[k][0]) + (y - xy[k][1]) * (y - xy[k][1]) >= r2
-                                               for k in kept):
-                kept.append(i)
-        return [Detection(score=score[i], x=xy[i][0], y=xy[i][1], yaw=yaw[i]) for i in kept]
+        score, x, y = score.tolist(), c[:, 0].tolist(), c[:, 1].tolist()   # a few faces: plain Python
+        kept = keep_apart(order, x, y, self.config.nms_radius ** 2, [math.isfinite(v) for v in score])
+        return [Detection(score=score[i], x=x[i], y=y[i], yaw=yaw[i]) for i in kept]
 
 
 def _to_body_all(pts: np.ndarray, body: np.ndarray, cos: np.ndarray | None = None,

@@ -38,6 +38,7 @@ from pallet_bench.segments import (
     face_beams,
     face_regions,
     inner_row_cost,
+    keep_apart,
     nearest_index,
     point_ranges,
 )
@@ -421,12 +422,8 @@ class LinesDetector:
                     score[i] = max(score[i], max(score[j] for j in inner))
                     for j in inner:
                         alive[j] = False
-        far2 = self.config.nms_radius ** 2
-        kept: list[int] = []
-        for i in sorted(range(N), key=lambda i: -score[i]):      # stable: ties keep their order
-            if alive[i] and all((cx[k] - cx[i]) * (cx[k] - cx[i]) + (cy[k] - cy[i]) * (cy[k] - cy[i]) >= far2
-                                for k in kept):
-                kept.append(i)
+        order = sorted(range(N), key=lambda i: -score[i])      # stable: ties keep their order
+        kept = keep_apart(order, cx, cy, self.config.nms_radius ** 2, alive)
         yaw = np.arctan2(ny, nx).tolist()
         return [Detection(score=score[i], x=cx[i], y=cy[i], yaw=yaw[i]) for i in kept]
 
