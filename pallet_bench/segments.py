@@ -272,10 +272,12 @@ _NEG_X = np.array([-1.0, 1.0])          # (x, y) -> (-x, y): with a column swap,
 _NEG_X.flags.writeable = False
 
 
-@functools.lru_cache(maxsize=8)
-def _both_ways(half_width: float) -> np.ndarray:
-    """(2, 1, 1) -half_width and +half_width, read-only (one array per caller's width)."""
-    out = np.array([[[-half_width]], [[half_width]]])
+@functools.lru_cache(maxsize=16)
+def both_ends(half_width: float, ndim: int = 3) -> np.ndarray:
+    """-half_width and +half_width as a read-only (2, 1, ..., 1) array of `ndim` dimensions:
+    times the faces' directions, both ends of every face in one broadcast product (built
+    once per width and shape)."""
+    out = np.array([-half_width, half_width]).reshape((2,) + (1,) * (ndim - 1))
     out.flags.writeable = False
     return out
 
@@ -292,7 +294,7 @@ def face_beams(beams, c: np.ndarray, d: np.ndarray, half_width: float, samples: 
     n = d[:, ::-1] * (flip * _NEG_X)                    # (-dy, dx) * flip in one product
     cn = -np.abs(cn)
     cd = dx * cx + dy * cy
-    ends = c + _both_ways(half_width) * d                # (2, P, 2): both ends
+    ends = c + both_ends(half_width) * d                 # (2, P, 2): both ends
     ia = (np.arctan2(ends[..., 1], ends[..., 0]) - beams.angle_min) / beams.inc
     i0 = np.floor(np.minimum(ia[0], ia[1])).astype(int)
     i1 = np.ceil(np.maximum(ia[0], ia[1])).astype(int)

@@ -34,6 +34,7 @@ from pallet_bench.pallet import (
 from pallet_bench.scan import Scan
 from pallet_bench.segments import (
     block_pair_proposals,
+    both_ends,
     breakpoint_array,
     face_beams,
     face_regions,
@@ -493,7 +494,7 @@ def _window(beams: "_Beams", cz: np.ndarray, u: np.ndarray, half: float, most: i
     directions `u`, +-`half` along them), at most `most` per face, and whether each face
     spans a usable window (K,); with `rows` (indices), only those faces' rows, sampled as
     among all K (W is the widest face's)."""
-    ends = cz + _halves(half) * u                        # (2, K): both ends of each face
+    ends = cz + both_ends(half, 2) * u                   # (2, K): both ends of each face
     ia = (np.arctan2(ends.imag, ends.real) - beams.angle_min) / beams.inc
     i0 = np.minimum(np.maximum(np.floor(np.minimum(ia[0], ia[1])).astype(int), 0), beams.n - 1)
     i1 = np.minimum(np.maximum(np.ceil(np.maximum(ia[0], ia[1])).astype(int), 0), beams.n - 1)
@@ -507,13 +508,6 @@ def _window(beams: "_Beams", cz: np.ndarray, u: np.ndarray, half: float, most: i
     beam += i0[:, None]
     return beam, valid
 
-
-@functools.lru_cache(maxsize=8)
-def _halves(half: float) -> np.ndarray:
-    """(2, 1) -half and +half, read-only: `_window`'s two ends, one array per width."""
-    out = np.array([[-half], [half]])
-    out.flags.writeable = False
-    return out
 
 
 @_per_model
