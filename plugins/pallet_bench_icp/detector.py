@@ -29,8 +29,8 @@ from pallet_bench.detection import Detection
 from pallet_bench.errors import require
 from pallet_bench.pallet import BLOCK_DEPTH, FACE_800, PALLET_LENGTH, PALLET_WIDTH, block_rectangles
 from pallet_bench.scan import Scan
-from pallet_bench.segments import (block_pair_proposals, block_runs, breakpoint_array, face_beams, face_regions,
-                                   inner_row_cost, keep_apart, point_ranges, sort_by_x)
+from pallet_bench.segments import (FaceBeams, block_pair_proposals, block_runs, both_ends, breakpoint_array, face_beams,
+                                   face_regions, inner_row_cost, keep_apart, point_ranges, sort_by_x)
 
 DEFAULT_THRESHOLD = 0.5
 BEYOND = 0.05            # metres beyond each end of the face that the beam check looks at
@@ -212,10 +212,12 @@ class ICPDetector:
         reach = 0.5 * FACE_800.opening - 0.03             # centring: stay inside the neighbouring openings
         self._reach_lo, self._reach_hi = iv[:, :1] - reach, iv[:, 1:] + reach       # (B, 1)
         self._span_hi, self._span_lo = (iv[:, 1] - iv[:, 0]) + 0.03, 0.4 * (iv[:, 1] - iv[:, 0])
+        self._blocks_centring = (self._centres.tolist(), self._span_hi.tolist(), self._span_lo.tolist())
         self._edges, codes = face_regions(self._face, cfg.edge_margin, BEYOND)
         # the beam check's (region, state) cells: 3 states per region, B + 3 regions per face
         self._cells = 3 * (len(iv) + 3)
         self._codes3 = 3 * codes
+        self._cell_sums = _cell_sums(len(iv))
         self._check_half = FACE_800.width / 2 + BEYOND
         self._width_half = FACE_800.width / 2 + cfg.width_reach
         # a block seen obliquely shows its front and one side: up to the block's diagonal
@@ -271,8 +273,11 @@ class ICPDetector:
         c2, d2, fit, rmse = self._icp(self._near_points(beams, c[picked]), c[picked], d[picked])
         if len(c2) == 0:
             return None
-        terms = self._check(beams, c2, d2)
-        wide = self._wide_cost(beams, c2, d2)
+        # the check's and the width's beams over the fitted faces in one pass (a few faces:
+        # numpy's per-call cost is the work, and the two share every per-beam formula)
+        fb_check, fb_width = face_beams_pair(beams, c2, d2, (self._check_half, cfg.samples), (self._width_half, 512))
+        terms = self._check(beams, c2, d2, fb_check)
+        wide = self._wide_cost(beams, c2, d2, fb_width)
         ahead = self._ahead_cost(beams, c2, d2)
         res = (self._residual(beams, c2, d2, *terms) + cfg.w_fit * (1.0 - fit) + cfg.w_rmse * rmse / 0.01
                + cfg.w_wide * wide + cfg.w_ahead * ahead)
@@ -330,24 +335,33 @@ class ICPDetector:
         (metres), for the P proposals `c`, `d`; faces whose ICP had too little support are
         left out. Only the open3d calls loop over the proposals: the selection of each
         source, the 2D solve, the centring and the fitness are done for all at once (a
-        few faces: numpy's per-call cost is most of the work, so few calls)."""
+        few faces: numpy's per-call cost is most of the work, so few calls). What is one
+        number per face is plain Python floats (+ - * / round as numpy's do; the
+        transcendental functions stay numpy's, one call over all faces)."""
         cfg, o3d = self.config, self._o3d
-        into = d[:, ::-1] * _TURN                           # the face's normal ...
-        into[np.add.reduce(into * c, axis=1) < 0] *= -1    # ... away from the sensor: body x axis
-        body = np.empty((len(c), 3))
-        body[:, :2] = c
-        body[:, 2] = np.arctan2(into[:, 1], into[:, 0])
-        cos, sin = np.cos(body[:, 2]), np.sin(body[:, 2])
-        qx, qy = _to_body_all(pts, body, cos, sin)          # (P, N) each
+        P = len(c)
+        (cx, cy), (ux, uy) = c.T.tolist(), d.T.tolist()
+        nx, ny = [-v for v in uy], ux                        # the face's normal ...
+        for p in range(P):                                   # ... away from the sensor: body x axis
+            if nx[p] * cx[p] + ny[p] * cy[p] < 0:
+                nx[p], ny[p] = -nx[p], -ny[p]
+        yaw = np.arctan2(ny, nx)
+        both = np.concatenate([yaw, -yaw])                  # the body yaws and their inverses'
+        cos2, sin2 = np.cos(both), np.sin(both)
+        cos, sin = cos2[:P], sin2[:P]
+        qx, qy = _to_body_all(pts, c, cos, sin)             # (P, N) each
         # the source: returns around the modelled rows of blocks (inner rows not modelled
         # would only pull the model)
         in_src = (qx > -cfg.footprint_margin) & (qx < self._src_depth) & (np.abs(qy) < self._src_half)
-        start = _se2_matrices(_inverse_all(body, cos, sin))  # open3d's initial guesses: sensor -> body
+        # open3d's initial guesses: sensor -> body, the inverse of each body pose
+        start = np.array([[[ci, -si, 0.0, -(co * x0 + sn * y0)], [si, ci, 0.0, sn * x0 - co * y0], _Z_ROW, _W_ROW]
+                          for co, sn, ci, si, x0, y0 in zip(cos.tolist(), sin.tolist(), cos2[P:].tolist(),
+                                                            sin2[P:].tolist(), cx, cy)])
         xyz = np.zeros((len(pts), 3))
         xyz[:, :2] = pts
         reg = o3d.pipelines.registration
         seen, model, kept = [], [], []
-        for p in range(len(c)):
+        for p in range(P):
             src = in_src[p].nonzero()[0]
             if len(src) < cfg.min_support:
                 continue
@@ -363,17 +377,19 @@ class ICPDetector:
         # back to SE(2): with every point at z = 0, open3d's 3D solution may include a turn
         # about an in-plane axis (a mirror image in 2D); its final correspondences fix the
         # 2D pose exactly (one closed-form Kabsch step in the plane per face)
-        group = np.arange(len(kept)).repeat([len(i) for i in seen])
-        body = _inverse_all(_kabsch_2d_grouped(pts[np.concatenate(seen)], self._model_2d[np.concatenate(model)],
-                                               group, len(kept)))
-        cos, sin = np.cos(body[:, 2]), np.sin(body[:, 2])
-        qx, qy = _to_body_all(pts, body, cos, sin)
-        out_c = body[:, :2].copy()
+        count = [len(i) for i in seen]
+        group = np.arange(len(kept)).repeat(count)
+        body = [(-(co * tx + sn * ty), sn * tx - co * ty, -y) for tx, ty, y, co, sn in
+                _kabsch_2d_rows(pts[np.concatenate(seen)], self._model_2d[np.concatenate(model)], group, count)]
+        bx, by, byaw = zip(*body)
+        cos, sin = np.cos(byaw), np.sin(byaw)
+        qx, qy = _to_body_all(pts, np.array(body), cos, sin)
+        cos, sin = cos.tolist(), sin.tolist()
         if cfg.centre_from_blocks:
             shift = self._centring_shift(qx, qy, in_src[kept])
-            out_c[:, 0] -= sin * shift
-            out_c[:, 1] += cos * shift
-            qy -= shift[:, None]                            # the slide is along the body's y axis
+            bx = [x - sn * v for x, sn, v in zip(bx, sin, shift)]
+            by = [y + co * v for y, co, v in zip(by, cos, shift)]
+            qy -= np.array(shift)[:, None]                  # the slide is along the body's y axis
         # fitness over the returns inside the footprint (open3d's own also counts the wall
         # behind and the clutter around the pallet), but not just behind it: the scanner
         # never sees the back of the back blocks, and a wall there would pull the model in
@@ -382,13 +398,15 @@ class ICPDetector:
         dist.fill(np.inf)
         dist[inside] = block_distance(qx[inside], qy[inside])
         good = dist < cfg.inlier_distance                   # (inf outside the footprint)
-        n_in, n_good = np.add.reduce(inside, axis=1), np.add.reduce(good, axis=1)
-        ok = (n_in >= cfg.min_support) & (n_good >= cfg.min_support)
-        fit = n_good / np.maximum(n_in, 1)
-        rmse = np.sqrt(np.add.reduce(np.where(good, dist, 0.0) ** 2, axis=1) / np.maximum(n_good, 1))
-        out_d = np.empty_like(out_c)
-        out_d[:, 0], out_d[:, 1] = -sin, cos
-        return out_c[ok], out_d[ok], fit[ok], rmse[ok]
+        n_in, n_good = np.add.reduce(inside, axis=1).tolist(), np.add.reduce(good, axis=1).tolist()
+        sq = np.add.reduce(np.where(good, dist, 0.0) ** 2, axis=1).tolist()
+        rows = [(x, y, -sn, co, ng / max(ni, 1), math.sqrt(q / max(ng, 1)))
+                for x, y, co, sn, ni, ng, q in zip(bx, by, cos, sin, n_in, n_good, sq)
+                if ni >= cfg.min_support and ng >= cfg.min_support]
+        if not rows:
+            return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0)
+        out = np.array(rows)
+        return out[:, :2], out[:, 2:4], out[:, 4], out[:, 5]
 
     def _centre_on_blocks(self, src: np.ndarray, body: np.ndarray) -> np.ndarray:
         """One face (body pose (3,)) slid along its line by `_centring_shift` on the returns
@@ -398,8 +416,8 @@ class ICPDetector:
         c, s = np.cos(body[2]), np.sin(body[2])
         return np.array([body[0] - s * shift, body[1] + c * shift, body[2]])
 
-    def _centring_shift(self, qx: np.ndarray, qy: np.ndarray, src: np.ndarray) -> np.ndarray:
-        """How far (P,) to slide each fitted face along its line (its body y axis) so that
+    def _centring_shift(self, qx: np.ndarray, qy: np.ndarray, src: np.ndarray) -> list[float]:
+        """How far (P, a list) to slide each fitted face along its line (its body y axis) so that
         the blocks' returns among its ICP source (`src` (P, N) of the points `qx`, `qy`
         (P, N) in its body frame) are centred on the model's blocks; 0 where no block's
         returns are clean. Point-to-point ICP pins the face line well but its position
@@ -414,21 +432,34 @@ class ICPDetector:
         y = qy[:, None, cols]
         # returns within reach of each block (P, B, N); reach: inside the neighbouring openings
         sel = on[:, None, :] & (y >= self._reach_lo) & (y <= self._reach_hi)
-        lo = np.minimum.reduce(np.where(sel, y, np.inf), axis=2, initial=np.inf)      # (P, B)
-        hi = np.maximum.reduce(np.where(sel, y, -np.inf), axis=2, initial=-np.inf)
-        span = hi - lo
-        clean = (np.add.reduce(sel, axis=2) >= 2) & (span <= self._span_hi) & (span >= self._span_lo)
-        off = np.where(clean, 0.5 * (lo + hi) - self._centres, 0.0)
-        return np.add.reduce(off, axis=1) / np.maximum(np.add.reduce(clean, axis=1), 1)
+        lo = np.minimum.reduce(np.where(sel, y, np.inf), axis=2, initial=np.inf).tolist()      # (P, B)
+        hi = np.maximum.reduce(np.where(sel, y, -np.inf), axis=2, initial=-np.inf).tolist()
+        count = np.add.reduce(sel, axis=2).tolist()
+        out = []
+        for lo_p, hi_p, n_p in zip(lo, hi, count):          # a few faces and blocks: plain Python
+            off, clean = [], 0
+            for a, b, n, centre, wide, narrow in zip(lo_p, hi_p, n_p, *self._blocks_centring):
+                if n >= 2 and narrow <= b - a <= wide:
+                    off.append(0.5 * (a + b) - centre)
+                    clean += 1
+                else:
+                    off.append(0.0)
+            total = off[0]
+            for v in off[1:]:                               # left to right, as numpy's row sum
+                total += v
+            out.append(total / max(clean, 1))
+        return out
 
     # -- the beam-by-beam check of faces, vectorised over P proposals --------------------------
-    def _check(self, beams: _Beams, c: np.ndarray, d: np.ndarray):
+    def _check(self, beams: _Beams, c: np.ndarray, d: np.ndarray, fb: FaceBeams | None = None):
         """Per proposal (P,): share of block beams off the blocks, share of opening beams not
         passing behind, share of beams stopping in front, share of beams just beyond the ends
-        on the face line, blocks seen, view angle (deg), possible (bool)."""
+        on the face line, blocks seen, view angle (deg), possible (bool). `fb`: the faces'
+        `face_beams(beams, c, d, _check_half, samples)`, where the caller has them."""
         cfg = self.config
         P = len(c)
-        fb = face_beams(beams, c, d, self._check_half, cfg.samples)
+        if fb is None:
+            fb = face_beams(beams, c, d, self._check_half, cfg.samples)
         # every judged beam falls in one cell of a (P, region, state) table: region = which
         # block, opening or end band it crosses (0: not judged), state = 0 it goes behind the
         # face or has no return, 1 it ends on the face (|dr| < line_tol), 2 it stops in front
@@ -436,40 +467,43 @@ class ICPDetector:
         key *= ~(fb.denom > -0.1) & fb.possible[:, None]     # grazing rays, impossible faces: not judged
         key += (fb.dr < cfg.line_tol).view(np.int8) + (fb.dr <= -cfg.line_tol).view(np.int8)   # (NaN: 0)
         key += np.arange(0, P * self._cells, self._cells)[:, None]
-        table = np.bincount(key.ravel(), minlength=P * self._cells).reshape(P, -1, 3)
+        table = np.bincount(key.ravel(), minlength=P * self._cells).reshape(P, -1)
+        # every count the shares need, as sums of cells, in one product (small integers:
+        # exact in floating point whatever the order of the sums)
+        sums = table @ self._cell_sums
+        num, den = sums[:, 0:8:2], sums[:, 1:8:2]
+        np.maximum(den[:, 3], 1, out=den[:, 3])
+        share = num / den
         B = len(self._face)
-        blocks, opening, beyond = table[:, 1:B + 1], table[:, B + 1], table[:, B + 2]
-        behind_b, on_b, front_b = np.add.reduce(blocks, axis=1).T          # (P,) each, over the blocks
         # a block is seen where most of its visible beams end on it (a block hidden by
         # something in front is unknown): on >= max(1, (on + behind) / 2)
-        n_seen = np.add.reduce(blocks[:, :, 1] >= np.maximum(blocks[:, :, 0], 1), axis=1)
-        n_open = np.add.reduce(opening, axis=1)
-        block_miss = 1.0 - on_b / (on_b + behind_b)
-        open_miss = 1.0 - opening[:, 0] / n_open
-        front_frac = (front_b + opening[:, 2]) / (front_b + on_b + behind_b + n_open)
-        beyond_on = beyond[:, 1] / np.maximum(np.add.reduce(beyond, axis=1), 1)
+        n_seen = np.add.reduce(sums[:, 8:8 + B] >= np.maximum(sums[:, 8 + B:], 1), axis=1)
+        block_miss, open_miss = 1.0 - share[:, 0], 1.0 - share[:, 1]
+        front_frac, beyond_on, n_open = share[:, 2], share[:, 3], sums[:, 3]
         view = np.degrees(np.arccos(np.minimum(np.maximum(-fb.cn / np.hypot(c[:, 0], c[:, 1]), -1.0), 1.0)))
         missing = B - n_seen
         ok = fb.possible & (n_seen >= cfg.min_blocks) & (n_open > 0) & (view <= cfg.max_view_deg)
         return block_miss, open_miss, front_frac, beyond_on, missing, view, ok
 
-    def block_widths(self, beams: _Beams, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+    def block_widths(self, beams: _Beams, c: np.ndarray, d: np.ndarray, fb: FaceBeams | None = None) -> np.ndarray:
         """(P, B) width along each face of its returns on the line around each block (NaN:
         fewer than two; `segments.block_runs`), every beam over the face judged (not
         `samples`: a block is a few beams wide). Each return is placed along the face where
         it lies, not where its ray meets the line, so the side of a block seen obliquely
-        does not widen it."""
+        does not widen it. `fb`: the faces' `face_beams(beams, c, d, _width_half, 512)`,
+        where the caller has them."""
         cfg = self.config
-        fb = face_beams(beams, c, d, self._width_half, 512)
+        if fb is None:
+            fb = face_beams(beams, c, d, self._width_half, 512)
         on = (np.abs(fb.dr) < cfg.width_tol) & (fb.denom < -0.1) & fb.possible[:, None]
         return block_runs(fb.t + fb.dr * fb.along, on, self._face, cfg.width_reach)
 
-    def _wide_cost(self, beams: _Beams, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+    def _wide_cost(self, beams: _Beams, c: np.ndarray, d: np.ndarray, fb: FaceBeams | None = None) -> np.ndarray:
         """Block-width evidence, cm per face: how much the narrowest seen block of the face
         is wider than `wide_above`. PDT's Class2 look-alikes have three 12-14 cm blocks,
         PDT's pallet ~9 cm ones, the simulator EUR's 10 / 14.5 / 10 cm: the narrowest
         block tells them apart without punishing EUR's wide middle block."""
-        w = self.block_widths(beams, c, d)
+        w = self.block_widths(beams, c, d, fb)
         narrowest = np.fmin.reduce(w, axis=1)                  # NaN: no block measured
         return np.where(np.isfinite(narrowest), np.maximum(narrowest - self.config.wide_above, 0.0), 0.0) / 0.01
 
@@ -497,6 +531,72 @@ class ICPDetector:
         return [Detection(score=score[i], x=x[i], y=y[i], yaw=yaw[i]) for i in kept]
 
 
+def _cell_sums(B: int) -> np.ndarray:
+    """(cells, 8 + 2B) 0/1 matrix: the beam check's (region, state) table times it gives, per
+    face, the numerator and denominator of each share in turn (blocks' on / on + behind,
+    openings' behind / all, in front / all judged but the end bands, end bands' on / all),
+    then each block's on, then each block's behind count. Regions: 0 not judged, 1..B
+    blocks, B + 1 openings, B + 2 end bands; states 0 behind, 1 on, 2 in front."""
+    W = np.zeros((B + 3, 3, 8 + 2 * B))
+    blocks, opening, beyond = slice(1, B + 1), B + 1, B + 2
+    W[blocks, 1, 0] = 1
+    W[blocks, :2, 1] = 1
+    W[opening, 0, 2] = 1
+    W[opening, :, 3] = 1
+    W[blocks, 2, 4] = W[opening, 2, 4] = 1
+    W[1:B + 2, :, 5] = 1
+    W[beyond, 1, 6] = 1
+    W[beyond, :, 7] = 1
+    for k in range(B):
+        W[1 + k, 1, 8 + k] = W[1 + k, 0, 8 + B + k] = 1
+    out = W.reshape(3 * (B + 3), -1)
+    out.flags.writeable = False
+    return out
+
+
+def face_beams_pair(beams, c: np.ndarray, d: np.ndarray, first: tuple[float, int],
+                    second: tuple[float, int]) -> tuple[FaceBeams, FaceBeams]:
+    """`segments.face_beams(beams, c, d, half_width, samples)` for the two (half_width,
+    samples) settings `first` and `second` of the same faces, element for element the
+    same numbers: the per-face terms once, both settings' ends and spans in one set of
+    calls, and every per-beam formula once over both sets of beams side by side."""
+    (h1, s1), (h2, s2) = first, second
+    dx, dy, cx, cy = d[:, :1], d[:, 1:], c[:, :1], c[:, 1:]
+    cn = dx * cy - dy * cx
+    flip = np.where(cn > 0, -1.0, 1.0)
+    n = d[:, ::-1] * (flip * _TURN)
+    cn = -np.abs(cn)
+    cd = dx * cx + dy * cy
+    ends = c + np.concatenate([both_ends(h1), both_ends(h2)]) * d      # (4, P, 2): -h1, +h1, -h2, +h2
+    ia = ((np.arctan2(ends[..., 1], ends[..., 0]) - beams.angle_min) / beams.inc).reshape(2, 2, -1)
+    i0 = np.floor(np.minimum(ia[:, 0], ia[:, 1])).astype(int)             # (2, P): per setting
+    i1 = np.ceil(np.maximum(ia[:, 0], ia[:, 1])).astype(int)
+    possible = (cn[:, 0] < -0.05) & (i1 - i0 < beams.n // 2) & (i1 >= 0) & (i0 < beams.n)
+    i0 = np.minimum(np.maximum(i0, 0), beams.n - 1)
+    span = np.minimum(np.maximum(i1, 0), beams.n - 1) - i0
+    m1, m2 = np.maximum.reduce(span, axis=1, initial=0).tolist()
+    S1, S2 = int(min(s1, m1 + 1)), int(min(s2, m2 + 1))
+    idx = np.empty((len(c), S1 + S2), int)
+    idx[:, :S1] = np.arange(S1) * (span[0, :, None] / max(S1 - 1, 1))
+    idx[:, S1:] = np.arange(S2) * (span[1, :, None] / max(S2 - 1, 1))
+    idx[:, :S1] += i0[0, :, None]
+    idx[:, S1:] += i0[1, :, None]
+    cos, sin = beams.cos[idx], beams.sin[idx]
+    denom = cos * n[:, :1]
+    denom += sin * n[:, 1:]
+    r_line = cn / denom
+    along = cos * dx
+    along += sin * dy
+    t = along * r_line
+    t -= cd
+    dr = beams.ranges[idx]
+    dr -= r_line
+    cn = cn[:, 0]
+    a, b = slice(None, S1), slice(S1, None)
+    return (FaceBeams(n, cn, possible[0], idx[:, a], denom[:, a], r_line[:, a], t[:, a], dr[:, a], along[:, a]),
+            FaceBeams(n, cn, possible[1], idx[:, b], denom[:, b], r_line[:, b], t[:, b], dr[:, b], along[:, b]))
+
+
 def _to_body_all(pts: np.ndarray, body: np.ndarray, cos: np.ndarray | None = None,
                  sin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Points (N, 2) in each of P body frames (P, 3): x and y, (P, N) each. `cos`, `sin`:
@@ -521,25 +621,29 @@ def _kabsch_2d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _kabsch_2d_grouped(a: np.ndarray, b: np.ndarray, group: np.ndarray, n: int) -> np.ndarray:
     """`_kabsch_2d` of each group of point pairs (a[k], b[k]) with `group` k in 0..n-1, all
-    at once: (n, 3). The sums are `np.bincount`'s (in point order), of the four columns
-    [a, b] together: bin 4 * group + column."""
-    count = np.bincount(group, minlength=n).astype(np.float64)
+    at once: (n, 3)."""
+    return np.array([r[:3] for r in _kabsch_2d_rows(a, b, group, np.bincount(group, minlength=n).tolist())])
+
+
+def _kabsch_2d_rows(a: np.ndarray, b: np.ndarray, group: np.ndarray, count: list[int]) -> list[tuple]:
+    """`_kabsch_2d_grouped` as rows (x, y, yaw, cos yaw, sin yaw), for `count[k]` points in
+    group k. The sums are `np.bincount`'s (in point order), of the four columns [a, b]
+    together: bin 4 * group + column; the per-group rest is plain Python floats."""
+    n = len(count)
     key = (group[:, None] * 4 + _COLUMNS).ravel()
     ab = np.concatenate([a, b], axis=1)
-    mean = np.bincount(key, ab.ravel(), 4 * n).reshape(n, 4) / count[:, None]       # ca | cb
+    mean = np.bincount(key, ab.ravel(), 4 * n).reshape(n, 4) / np.array(count, np.float64)[:, None]  # ca | cb
     dab = ab - mean[group]
-    h = np.bincount(key, (dab[:, _H_A] * dab[:, _H_B]).ravel(), 4 * n).reshape(n, 4)   # h00 h01 h10 h11
-    yaw = np.arctan2(h[:, 1] - h[:, 2], h[:, 0] + h[:, 3])
-    c, s = np.cos(yaw), np.sin(yaw)
-    out = np.empty((n, 3))
-    out[:, 0] = mean[:, 2] - (c * mean[:, 0] - s * mean[:, 1])
-    out[:, 1] = mean[:, 3] - (s * mean[:, 0] + c * mean[:, 1])
-    out[:, 2] = yaw
-    return out
+    h = np.bincount(key, (dab[:, _H_A] * dab[:, _H_B]).ravel(), 4 * n).reshape(n, 4).tolist()   # h00 h01 h10 h11
+    yaw = np.arctan2([h01 - h10 for _, h01, h10, _ in h], [h00 + h11 for h00, _, _, h11 in h])
+    c, s = np.cos(yaw).tolist(), np.sin(yaw).tolist()
+    return [(m2 - (ck * m0 - sk * m1), m3 - (sk * m0 + ck * m1), y, ck, sk)
+            for (m0, m1, m2, m3), ck, sk, y in zip(mean.tolist(), c, s, yaw.tolist())]
 
 
 _COLUMNS = np.arange(4)
 _H_A, _H_B = np.array([0, 0, 1, 1]), np.array([2, 3, 2, 3])     # the products da_i * db_j of h
+_Z_ROW, _W_ROW = [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]           # the last rows of a planar 4 x 4 pose
 _TURN = np.array([-1.0, 1.0])                                   # (x, y) -> (-y, x) after a swap
 
 
