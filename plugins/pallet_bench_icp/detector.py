@@ -222,6 +222,7 @@ class ICPDetector:
         self._width_half = FACE_800.width / 2 + cfg.width_reach
         # a block seen obliquely shows its front and one side: up to the block's diagonal
         self._longest = np.hypot((iv[:, 1] - iv[:, 0]).max(), BLOCK_DEPTH) + cfg.block_slack
+        self._reach = float(np.hypot(PALLET_LENGTH, PALLET_WIDTH / 2 + cfg.footprint_margin) + 0.1)   # ICP moves a face little
         self._trig: dict = {}          # the rays of the last scanner geometry seen (not scan state)
 
     def detect(self, scan: Scan) -> list[Detection]:
@@ -279,11 +280,19 @@ class ICPDetector:
         terms = self._check(beams, c2, d2, fb_check)
         wide = self._wide_cost(beams, c2, d2, fb_width)
         ahead = self._ahead_cost(beams, c2, d2)
-        res = (self._residual(beams, c2, d2, *terms) + cfg.w_fit * (1.0 - fit) + cfg.w_rmse * rmse / 0.01
-               + cfg.w_wide * wide + cfg.w_ahead * ahead)
-        score = 1.0 / (1.0 + np.exp((res - cfg.score_offset) / cfg.score_scale))
-        return score, c2, d2, dict(zip(("block_miss", "open_miss", "front", "beyond", "missing", "view", "ok"), terms),
-                                   fitness=fit, rmse=rmse, wide=wide, ahead=ahead, residual=res)
+        # a few faces: the residual and the score as plain Python floats, `_residual`'s terms
+        # in its order (the same roundings), exp numpy's
+        res = []
+        for bm, om, ff, bo, ms, vw, ok, f, r, w, a in zip(*(t.tolist() for t in terms), fit.tolist(), rmse.tolist(),
+                                                          wide.tolist(), ahead.tolist()):
+            q = (cfg.w_block * bm + cfg.w_missing * ms + cfg.w_open * om + cfg.w_front * ff + cfg.w_beyond * bo
+                 + cfg.w_view * max(vw - cfg.view_soft_deg, 0.0) / 10.0)
+            q = q if ok and math.isfinite(q) else math.inf
+            res.append(q + cfg.w_fit * (1.0 - f) + cfg.w_rmse * r / 0.01 + cfg.w_wide * w + cfg.w_ahead * a)
+        score = [1.0 / (1.0 + e) for e in np.exp([(q - cfg.score_offset) / cfg.score_scale for q in res]).tolist()]
+        return np.array(score), c2, d2, dict(zip(("block_miss", "open_miss", "front", "beyond", "missing", "view", "ok"),
+                                                 terms), fitness=fit, rmse=rmse, wide=wide, ahead=ahead,
+                                             residual=np.array(res))
 
     # -- proposals: pairs of block-sized clusters spaced like two blocks of the face ----------
     def _proposals(self, beams: _Beams):
@@ -315,14 +324,15 @@ class ICPDetector:
         """The returns of the beams that can reach some proposal's footprint (a slice of
         beams per proposal, a fraction of the scan): every step of `_icp` is over (faces x
         returns)."""
-        reach = np.hypot(PALLET_LENGTH, PALLET_WIDTH / 2 + self.config.footprint_margin) + 0.1   # ICP moves a face little
-        dist = np.hypot(c[:, 0], c[:, 1])
-        half = np.arcsin(np.minimum(reach / dist, 1.0))
-        half[dist <= reach] = np.pi                         # the sensor is inside: every beam
-        mid = (np.arctan2(c[:, 1], c[:, 0]) - beams.angle_min) / beams.inc
-        lo = np.maximum(np.floor(mid - half / beams.inc), 0).astype(int)
-        hi = np.minimum(np.ceil(mid + half / beams.inc) + 1, beams.n).astype(int)
-        windows = list(zip(lo.tolist(), hi.tolist()))
+        reach, inc, n = self._reach, beams.inc, beams.n     # a few faces: plain Python floats
+        dist = np.hypot(c[:, 0], c[:, 1]).tolist()
+        half = np.arcsin([min(reach / v, 1.0) if v else 1.0 for v in dist]).tolist()
+        mid = ((np.arctan2(c[:, 1], c[:, 0]) - beams.angle_min) / inc).tolist()
+        windows = []
+        for v, h, m in zip(dist, half, mid):
+            if v <= reach:                                  # the sensor is inside: every beam
+                h = math.pi
+            windows.append((max(math.floor(m - h / inc), 0), min(math.ceil(m + h / inc) + 1, n)))
         if (0, beams.n) in windows:                         # often, near a pallet: every return
             return beams.pts
         use = np.zeros(beams.n, bool)
@@ -522,11 +532,14 @@ class ICPDetector:
         return np.where(ok & np.isfinite(res), res, np.inf)
 
     def _suppress(self, score, c, d) -> list[Detection]:
-        n = d[:, ::-1] * _TURN
-        n[np.add.reduce(n * c, axis=1) > 0] *= -1          # face normal: towards the sensor side
-        yaw = np.arctan2(n[:, 1], n[:, 0]).tolist()
-        order = (-score).argsort(kind="stable").tolist()
-        score, x, y = score.tolist(), c[:, 0].tolist(), c[:, 1].tolist()   # a few faces: plain Python
+        score, (x, y), (dx, dy) = score.tolist(), c.T.tolist(), d.T.tolist()   # a few faces: plain Python
+        nx, ny = [-v for v in dy], dx                       # the face normal ...
+        for i in range(len(x)):                             # ... towards the sensor side
+            if nx[i] * x[i] + ny[i] * y[i] > 0:
+                nx[i], ny[i] = -nx[i], -ny[i]
+        yaw = np.arctan2(ny, nx).tolist()
+        # best first, ties in face order (scores are never NaN: an unfit face scores 0)
+        order = sorted(range(len(score)), key=lambda i: -score[i])
         kept = keep_apart(order, x, y, self.config.nms_radius ** 2, [math.isfinite(v) for v in score])
         return [Detection(score=score[i], x=x[i], y=y[i], yaw=yaw[i]) for i in kept]
 
