@@ -223,6 +223,8 @@ class ICPDetector:
         # a block seen obliquely shows its front and one side: up to the block's diagonal
         self._longest = np.hypot((iv[:, 1] - iv[:, 0]).max(), BLOCK_DEPTH) + cfg.block_slack
         self._reach = float(np.hypot(PALLET_LENGTH, PALLET_WIDTH / 2 + cfg.footprint_margin) + 0.1)   # ICP moves a face little
+        self._ahead_centres = FACE_800.block_intervals().mean(axis=1)     # `segments.inner_row_cost`'s probes
+        self._row_spacing = FACE_800.row_spacing
         self._trig: dict = {}          # the rays of the last scanner geometry seen (not scan state)
 
     def detect(self, scan: Scan) -> list[Detection]:
@@ -523,7 +525,31 @@ class ICPDetector:
         e.g. of one that shows the sensor its 1200 side (PDT's Class2 look-alikes)."""
         if beams.by_x is None:          # (asked twice a scan: the points sorted once)
             beams.by_x = sort_by_x(beams.pts)
-        return inner_row_cost(beams.pts, c, d, FACE_800, self.config.ahead_radius, beams.by_x)
+        px, py = beams.by_x
+        if len(c) == 0 or len(px) == 0:
+            return np.zeros(len(c))
+        # `segments.blocks_ahead`'s probes and test, the same numbers in fewer numpy calls:
+        # x and y of all probes in one (P, 2, B) sum, and each probe's x strip of the sorted
+        # points as a (probes, widest strip) window instead of a flattened gather
+        n = d[:, ::-1] * _TURN                              # (-dy, dx) ...
+        toward = n * np.where(np.add.reduce(n * c, axis=1) > 0, -self._row_spacing, self._row_spacing)[:, None]
+        q = c[:, :, None] + self._ahead_centres * d[:, :, None] + toward[:, :, None]   # ... towards the sensor
+        qx, qy = q[:, 0].ravel(), q[:, 1].ravel()
+        r = self.config.ahead_radius
+        lo = px.searchsorted(qx - r)
+        count = px.searchsorted(qx + r, side="right") - lo
+        wide = int(np.maximum.reduce(count, initial=0))
+        if wide == 0:
+            return np.zeros(len(c))
+        step = np.arange(wide)
+        idx = np.minimum(lo[:, None] + step, len(px) - 1)
+        dx, dy = px[idx] - qx[:, None], py[idx] - qy[:, None]
+        d2 = dx * dx
+        d2 += dy * dy
+        near = d2 < r * r
+        near &= step < count[:, None]
+        seen = np.add.reduce(np.logical_or.reduce(near, axis=1).reshape(len(c), -1), axis=1)
+        return np.maximum(seen - 1, 0) / (len(self._ahead_centres) - 1)
 
     def _residual(self, beams, c, d, block_miss, open_miss, front_frac, beyond_on, missing, view, ok):
         cfg = self.config
