@@ -19,6 +19,7 @@ Steps per scan (docs/detectors.md):
 """
 from __future__ import annotations
 
+import functools
 import math
 import os
 from dataclasses import dataclass
@@ -30,7 +31,7 @@ from pallet_bench.errors import require
 from pallet_bench.pallet import BLOCK_DEPTH, FACE_800, PALLET_LENGTH, PALLET_WIDTH, block_rectangles
 from pallet_bench.scan import Scan
 from pallet_bench.segments import (FaceBeams, block_pair_proposals, block_runs, both_ends, breakpoint_array, face_beams,
-                                   face_regions, inner_row_cost, keep_apart, point_ranges, sort_by_x)
+                                   face_regions, keep_apart, sort_by_x)
 
 DEFAULT_THRESHOLD = 0.5
 BEYOND = 0.05            # metres beyond each end of the face that the beam check looks at
@@ -175,9 +176,10 @@ class _Beams:
         else:
             rays = trig[key]
         self.cos, self.sin = rays
+        self.x, self.y = r * self.cos, r * self.sin      # contiguous: the ranges' hypot takes them as they are
         self.xy = np.empty((self.n, 2))
-        self.xy[:, 0] = r * self.cos
-        self.xy[:, 1] = r * self.sin
+        self.xy[:, 0] = self.x
+        self.xy[:, 1] = self.y
         self.pts = self.xy[np.isfinite(r)]
         self.by_x = None       # `segments.sort_by_x(pts)`, once the `ahead` check asks for it
 
@@ -246,14 +248,17 @@ class ICPDetector:
             return None
         pre = self._residual(beams, c, d, *self._check(beams, c, d))
         order = pre.argsort(kind="stable")
-        order = order[pre[order] <= cfg.pre_max]
+        pre = pre[order]
+        keep = pre <= cfg.pre_max
+        order, pre = order[keep], pre[keep]
         if cfg.w_ahead and len(order):   # an inner row of a pallet should not take a face's ICP slot
-            pre[order] += cfg.w_ahead * self._ahead_cost(beams, c[order], d[order])
-            order = order[pre[order].argsort(kind="stable")]
+            pre = pre + cfg.w_ahead * self._ahead_cost(beams, c[order], d[order])
+            again = pre.argsort(kind="stable")
+            order, pre = order[again], pre[again]
         # the greedy pick in plain Python over a few dozen candidates, with each picked
         # one's distances to all (a numpy call per candidate would cost more than the ICP)
         cx, cy = c[order, 0], c[order, 1]
-        score_of = pre[order].tolist()
+        score_of = pre.tolist()
         took: list[int] = []
         dist: list[list[float]] = []                        # per picked one, to every candidate
         for k in range(len(order)):
@@ -300,7 +305,7 @@ class ICPDetector:
     def _proposals(self, beams: _Beams):
         cfg = self.config
         centres = self._centres
-        rng = point_ranges(beams.xy)          # once, for the breakpoints and the nearest points
+        rng = np.hypot(beams.x, beams.y)      # `segments.point_ranges(xy)`, once, for the breakpoints and the nearest points
         se = breakpoint_array(beams.xy, beams.inc, cfg.jump_min, cfg.jump_ratio, r=rng)
         if not len(se):
             return block_pair_proposals(np.zeros((0, 2)), centres, cfg.spacing_tol, cfg.max_view_deg)
@@ -476,8 +481,10 @@ class ICPDetector:
         # block, opening or end band it crosses (0: not judged), state = 0 it goes behind the
         # face or has no return, 1 it ends on the face (|dr| < line_tol), 2 it stops in front
         key = self._codes3[self._edges.searchsorted(fb.t)]
-        key *= ~(fb.denom > -0.1) & fb.possible[:, None]     # grazing rays, impossible faces: not judged
-        key += (fb.dr < cfg.line_tol).view(np.int8) + (fb.dr <= -cfg.line_tol).view(np.int8)   # (NaN: 0)
+        # grazing rays, impossible faces: not judged (a NaN denominator makes t NaN: region 0)
+        key *= (fb.denom <= -0.1) & fb.possible[:, None]
+        key += fb.dr < cfg.line_tol                          # (NaN: 0)
+        key += fb.dr <= -cfg.line_tol
         key += np.arange(0, P * self._cells, self._cells)[:, None]
         table = np.bincount(key.ravel(), minlength=P * self._cells).reshape(P, -1)
         # every count the shares need, as sums of cells, in one product (small integers:
@@ -593,6 +600,14 @@ def _cell_sums(B: int) -> np.ndarray:
     return out
 
 
+@functools.lru_cache(maxsize=8)
+def _four_ends(h1: float, h2: float) -> np.ndarray:
+    """`segments.both_ends` of two half widths, stacked: (4, 1, 1), read-only."""
+    out = np.concatenate([both_ends(h1), both_ends(h2)])
+    out.flags.writeable = False
+    return out
+
+
 def face_beams_pair(beams, c: np.ndarray, d: np.ndarray, first: tuple[float, int],
                     second: tuple[float, int]) -> tuple[FaceBeams, FaceBeams]:
     """`segments.face_beams(beams, c, d, half_width, samples)` for the two (half_width,
@@ -606,7 +621,7 @@ def face_beams_pair(beams, c: np.ndarray, d: np.ndarray, first: tuple[float, int
     n = d[:, ::-1] * (flip * _TURN)
     cn = -np.abs(cn)
     cd = dx * cx + dy * cy
-    ends = c + np.concatenate([both_ends(h1), both_ends(h2)]) * d      # (4, P, 2): -h1, +h1, -h2, +h2
+    ends = c + _four_ends(h1, h2) * d                   # (4, P, 2): -h1, +h1, -h2, +h2
     ia = ((np.arctan2(ends[..., 1], ends[..., 0]) - beams.angle_min) / beams.inc).reshape(2, 2, -1)
     i0 = np.floor(np.minimum(ia[:, 0], ia[:, 1])).astype(int)             # (2, P): per setting
     i1 = np.ceil(np.maximum(ia[:, 0], ia[:, 1])).astype(int)
