@@ -20,6 +20,7 @@ Steps per scan (docs/detectors.md):
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 import os
 from dataclasses import dataclass
@@ -377,7 +378,7 @@ class ICPDetector:
         xyz = np.zeros((len(pts), 3))
         xyz[:, :2] = pts
         reg = o3d.pipelines.registration
-        seen, model, kept = [], [], []
+        srcs, seen, model, kept = [], [], [], []
         for p in range(P):
             src = in_src[p].nonzero()[0]
             if len(src) < cfg.min_support:
@@ -386,6 +387,7 @@ class ICPDetector:
                                        cfg.max_correspondence, start[p], self._estimation, self._criteria)
             corr = np.asarray(res.correspondence_set)
             if len(corr) >= cfg.min_support:
+                srcs.append(src)
                 seen.append(src[corr[:, 0]])
                 model.append(corr[:, 1])
                 kept.append(p)
@@ -403,7 +405,9 @@ class ICPDetector:
         qx, qy = _to_body_all(pts, np.array(body), cos, sin)
         cos, sin = cos.tolist(), sin.tolist()
         if cfg.centre_from_blocks:
-            shift = self._centring_shift(qx, qy, in_src[kept])
+            size = [len(i) for i in srcs]
+            face, at = np.arange(len(kept)).repeat(size), np.concatenate(srcs)
+            shift = self._centring_shift(qx[face, at], qy[face, at], [0, *itertools.accumulate(size[:-1])])
             bx = [x - sn * v for x, sn, v in zip(bx, sin, shift)]
             by = [y + co * v for y, co, v in zip(by, cos, shift)]
             qy -= np.array(shift)[:, None]                  # the slide is along the body's y axis
@@ -429,29 +433,26 @@ class ICPDetector:
         """One face (body pose (3,)) slid along its line by `_centring_shift` on the returns
         `src` (K, 2)."""
         qx, qy = _to_body_all(src, body[None])
-        shift = self._centring_shift(qx, qy, np.ones((1, len(src)), bool))[0]
+        shift = self._centring_shift(qx[0], qy[0], [0])[0] if len(src) else 0.0
         c, s = np.cos(body[2]), np.sin(body[2])
         return np.array([body[0] - s * shift, body[1] + c * shift, body[2]])
 
-    def _centring_shift(self, qx: np.ndarray, qy: np.ndarray, src: np.ndarray) -> list[float]:
+    def _centring_shift(self, x: np.ndarray, y: np.ndarray, starts: list[int]) -> list[float]:
         """How far (P, a list) to slide each fitted face along its line (its body y axis) so that
-        the blocks' returns among its ICP source (`src` (P, N) of the points `qx`, `qy`
-        (P, N) in its body frame) are centred on the model's blocks; 0 where no block's
-        returns are clean. Point-to-point ICP pins the face line well but its position
-        along the line only weakly (a few returns at the block edges pull it); the middle
-        of each block's returns is symmetric even where real blocks are narrower than the
-        model's (PDT's are)."""
-        on = src & (np.abs(qx) < self.config.line_tol)
-        # only the returns on some face's line can count: the (P, B, N) arrays below over
-        # those columns alone (the others add inf, -inf, 0 to the reductions: no change)
-        cols = np.logical_or.reduce(on, axis=0).nonzero()[0]
-        on = on[:, cols]
-        y = qy[:, None, cols]
-        # returns within reach of each block (P, B, N); reach: inside the neighbouring openings
-        sel = on[:, None, :] & (y >= self._reach_lo) & (y <= self._reach_hi)
-        lo = np.minimum.reduce(np.where(sel, y, np.inf), axis=2, initial=np.inf).tolist()      # (P, B)
-        hi = np.maximum.reduce(np.where(sel, y, -np.inf), axis=2, initial=-np.inf).tolist()
-        count = np.add.reduce(sel, axis=2).tolist()
+        the blocks' returns among its ICP source are centred on the model's blocks; 0 where
+        no block's returns are clean. `x`, `y` (M,): the faces' ICP sources one after the
+        other, each in its face's body frame, face p's from `starts[p]` on (none empty).
+        Point-to-point ICP pins the face line well but its position along the line only
+        weakly (a few returns at the block edges pull it); the middle of each block's
+        returns is symmetric even where real blocks are narrower than the model's (PDT's
+        are)."""
+        # returns on the face line within reach of each block (B, M); reach: inside the
+        # neighbouring openings; then per block and face (segments of the sources): (B, P)
+        sel = np.abs(x) < self.config.line_tol
+        sel = sel & (y >= self._reach_lo) & (y <= self._reach_hi)
+        lo = np.minimum.reduceat(np.where(sel, y, np.inf), starts, axis=1).T.tolist()      # (P, B)
+        hi = np.maximum.reduceat(np.where(sel, y, -np.inf), starts, axis=1).T.tolist()
+        count = np.add.reduceat(sel, starts, axis=1, dtype=np.intp).T.tolist()
         out = []
         for lo_p, hi_p, n_p in zip(lo, hi, count):          # a few faces and blocks: plain Python
             off, clean = [], 0
