@@ -537,8 +537,8 @@ class ICPDetector:
         if len(c) == 0 or len(px) == 0:
             return np.zeros(len(c))
         # `segments.blocks_ahead`'s probes and test, the same numbers in fewer numpy calls:
-        # x and y of all probes in one (P, 2, B) sum, and each probe's x strip of the sorted
-        # points as a (probes, widest strip) window instead of a flattened gather
+        # x and y of all probes in one (P, 2, B) sum, the flip towards the sensor as a
+        # signed spacing, each probe's x strip of the sorted points gathered flat
         n = d[:, ::-1] * _TURN                              # (-dy, dx) ...
         toward = n * np.where(np.add.reduce(n * c, axis=1) > 0, -self._row_spacing, self._row_spacing)[:, None]
         q = c[:, :, None] + self._ahead_centres * d[:, :, None] + toward[:, :, None]   # ... towards the sensor
@@ -546,17 +546,15 @@ class ICPDetector:
         r = self.config.ahead_radius
         lo = px.searchsorted(qx - r)
         count = px.searchsorted(qx + r, side="right") - lo
-        wide = int(np.maximum.reduce(count, initial=0))
-        if wide == 0:
+        total = int(np.add.reduce(count))
+        if total == 0:
             return np.zeros(len(c))
-        step = np.arange(wide)
-        idx = np.minimum(lo[:, None] + step, len(px) - 1)
-        dx, dy = px[idx] - qx[:, None], py[idx] - qy[:, None]
+        owner = np.arange(len(qx)).repeat(count)
+        idx = np.arange(total) + (lo - (np.add.accumulate(count) - count))[owner]
+        dx, dy = px[idx] - qx[owner], py[idx] - qy[owner]
         d2 = dx * dx
         d2 += dy * dy
-        near = d2 < r * r
-        near &= step < count[:, None]
-        seen = np.add.reduce(np.logical_or.reduce(near, axis=1).reshape(len(c), -1), axis=1)
+        seen = np.add.reduce((np.bincount(owner[d2 < r * r], minlength=len(qx)) > 0).reshape(len(c), -1), axis=1)
         return np.maximum(seen - 1, 0) / (len(self._ahead_centres) - 1)
 
     def _residual(self, beams, c, d, block_miss, open_miss, front_frac, beyond_on, missing, view, ok):
