@@ -247,6 +247,48 @@ def _ranges_concat(start: np.ndarray, stop: np.ndarray) -> np.ndarray:
     return np.arange(end[-1] if len(end) else 0) + (start - (end - count)).repeat(count)
 
 
+def is_full_circle(scan) -> bool:
+    """The scan's beams go all the way round (a 360 deg scanner): its first and last beams
+    are neighbours, and a face may lie across the seam between them."""
+    return scan.angle_increment * (scan.beams + 0.5) >= 2 * np.pi
+
+
+def roll_seam(scan, clear_deg: float = 15.0):
+    """A full-circle scan with its beams rolled so that the seam (between the last beam
+    and the first) lies where the nearest return within +-`clear_deg` is farthest (no
+    return counts as far): clusters break at the seam and faces across it or beside it
+    cannot be judged whole, so it goes where nothing near stands. Any other scan as it is;
+    the points are the same either way."""
+    if not is_full_circle(scan) or scan.beams < 3:
+        return scan
+    from scipy.ndimage import minimum_filter1d
+
+    inc, n = scan.angle_increment, scan.beams
+    # a scan from -180 to +180 deg inclusive reads its first direction twice: rolled, the
+    # repeat would sit mid-scan and turn every beam after it by one step; drop it
+    if (n - 1) * inc >= 2 * np.pi - 0.5 * inc:
+        n -= 1
+    half = max(int(round(np.radians(clear_deg) / inc)), 1)
+    r = np.where(np.isfinite(scan.ranges[:n]), scan.ranges[:n], np.inf)
+    k = int(np.argmax(minimum_filter1d(r, 2 * half + 1, mode="wrap")))   # the seam goes before beam k
+
+    def roll(a):
+        return None if a is None else np.roll(a[:n], -k)
+    angle_min = float(np.angle(np.exp(1j * (scan.angle_min + k * inc)))) if k else scan.angle_min
+    return type(scan)(roll(scan.ranges), angle_min, inc, scan.stamp, scan.range_min, scan.range_max,
+                      roll(scan.intensities), roll(scan.flags), scan.odom)
+
+
+def beam_offsets(angles: np.ndarray, beams) -> np.ndarray:
+    """Fractional beam index of each direction (`angles` in radians): (angle - angle_min) /
+    inc, taken modulo a turn on a full-circle scan (`beams.full_circle`), where every
+    direction has its beam."""
+    a = angles - beams.angle_min
+    if getattr(beams, "full_circle", False):
+        a %= 2 * np.pi
+    return a / beams.inc
+
+
 @dataclass(frozen=True)
 class FaceBeams:
     """The beams that cross P hypothesised face lines, as a face check reads them (all (P, S)
@@ -285,7 +327,8 @@ def both_ends(half_width: float, ndim: int = 3) -> np.ndarray:
 def face_beams(beams, c: np.ndarray, d: np.ndarray, half_width: float, samples: int) -> FaceBeams:
     """Sample at most `samples` beams, evenly, over each face's span (centre `c` (P, 2),
     unit direction `d` (P, 2), +-`half_width` along it): statistics need no more. `beams`
-    has `ranges`, `cos`, `sin` (N,), `angle_min`, `inc`, `n`. Vectorised over faces."""
+    has `ranges`, `cos`, `sin` (N,), `angle_min`, `inc`, `n`, `full_circle`. Vectorised over
+    faces."""
     # per-face columns as (P, 1) views: numpy's per-call cost, not the arithmetic, is what
     # counts for a few dozen faces, so every product below is one broadcast call
     dx, dy, cx, cy = d[:, :1], d[:, 1:], c[:, :1], c[:, 1:]
@@ -295,7 +338,7 @@ def face_beams(beams, c: np.ndarray, d: np.ndarray, half_width: float, samples: 
     cn = -np.abs(cn)
     cd = dx * cx + dy * cy
     ends = c + both_ends(half_width) * d                 # (2, P, 2): both ends
-    ia = (np.arctan2(ends[..., 1], ends[..., 0]) - beams.angle_min) / beams.inc
+    ia = beam_offsets(np.arctan2(ends[..., 1], ends[..., 0]), beams)
     i0 = np.floor(np.minimum(ia[0], ia[1])).astype(int)
     i1 = np.ceil(np.maximum(ia[0], ia[1])).astype(int)
     possible = (cn[:, 0] < -0.05) & (i1 - i0 < beams.n // 2) & (i1 >= 0) & (i0 < beams.n)

@@ -33,15 +33,18 @@ from pallet_bench.pallet import (
 )
 from pallet_bench.scan import Scan
 from pallet_bench.segments import (
+    beam_offsets,
     block_pair_proposals,
     both_ends,
     breakpoint_array,
     face_beams,
     face_regions,
     inner_row_cost,
+    is_full_circle,
     keep_apart,
     nearest_index,
     point_ranges,
+    roll_seam,
 )
 
 DEFAULT_THRESHOLD = 0.5
@@ -145,7 +148,7 @@ class LinesDetector:
         if scan.beams < 3:
             return []
         with np.errstate(all="ignore"):   # NaN ranges and parallel rays are expected here
-            return self._detect(_Beams(scan, cfg.max_range).cluster(cfg.jump_min, cfg.jump_ratio))
+            return self._detect(_Beams(roll_seam(scan), cfg.max_range).cluster(cfg.jump_min, cfg.jump_ratio))
 
     def _detect(self, beams: "_Beams") -> list[Detection]:
         cfg = self.config
@@ -495,7 +498,7 @@ def _window(beams: "_Beams", cz: np.ndarray, u: np.ndarray, half: float, most: i
     spans a usable window (K,); with `rows` (indices), only those faces' rows, sampled as
     among all K (W is the widest face's)."""
     ends = cz + both_ends(half, 2) * u                   # (2, K): both ends of each face
-    ia = (np.arctan2(ends.imag, ends.real) - beams.angle_min) / beams.inc
+    ia = beam_offsets(np.arctan2(ends.imag, ends.real), beams)
     i0 = np.minimum(np.maximum(np.floor(np.minimum(ia[0], ia[1])).astype(int), 0), beams.n - 1)
     i1 = np.minimum(np.maximum(np.ceil(np.maximum(ia[0], ia[1])).astype(int), 0), beams.n - 1)
     span = i1 - i0
@@ -596,6 +599,7 @@ class _Beams:
         r[r > max_range] = np.nan
         self.ranges, self.n = r, scan.beams
         self.angle_min, self.inc = scan.angle_min, scan.angle_increment
+        self.full_circle = is_full_circle(scan)
         self.cos, self.sin = _trig(scan.beams, scan.angle_min, scan.angle_increment)
         # (r cos, r sin) written into the columns: cheaper than a stack or an (N, 1) x (N, 2)
         # broadcast, which numpy walks two numbers at a time
