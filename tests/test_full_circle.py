@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from detector_scenes import face_pose, scan_of
+
 from pallet_bench.plugins import load_detector
 from pallet_bench.scan import Scan
 from pallet_bench.segments import is_full_circle, roll_seam
