@@ -8,7 +8,7 @@ from scipy.optimize import linear_sum_assignment
 from pallet_bench import Detection
 from pallet_bench.tracking import Tracker, TrackerConfig
 from pallet_bench.tracking import kalman
-from pallet_bench.tracking.association import assign, nms, nms_rows
+from pallet_bench.tracking.association import assign, nms, nms_rows, spread_apart
 from pallet_bench.tracking.decision import PaperRule, SPRTRule
 
 
@@ -154,3 +154,89 @@ def test_sensor_pose_as_array_list_or_column_tracks_the_same():
         out.append((snaps, [t.to_json() for t in tr.all_tracks()]))
     assert out[0] == out[1] == out[2]
     assert out[3][1][0]["reads"] == out[0][1][0]["reads"]   # float32 poses: rounded, tracked alike
+
+
+def test_spread_apart_only_when_nms_keeps_every_point():
+    rng = np.random.default_rng(11)
+    r, apart = 0.35, 0
+    for trial in range(300):
+        m = int(rng.integers(1, 25))
+        pts = np.vstack([rng.uniform(-3, 3, m), rng.uniform(-4, 4, m)])
+        if trial % 3 == 0:   # y exactly a radius apart (the boundary), x anywhere
+            pts[1] = np.arange(m) * r + rng.integers(-3, 3)
+        if trial % 7 == 0:
+            pts[int(rng.integers(2)), int(rng.integers(m))] = np.nan
+        if spread_apart(pts[1], np.array(r)):
+            apart += 1
+            # every pair at least r apart in y: NMS keeps all (or, with a NaN point, keeps
+            # all through its general path)
+            keep = nms_rows(pts, rng.random(m), r)
+            assert keep is None or sorted(keep.tolist()) == list(range(m))
+    assert apart > 30   # the shortcut was taken often enough to mean something
+    assert spread_apart(np.array([0.0, 0.35, 0.7]), 0.35)
+    assert not spread_apart(np.array([0.0, 0.3499, 0.7]), 0.35)
+    assert not spread_apart(np.array([0.0, 1.0]), 0.0)   # radius 0: NMS decides
+
+
+def test_assign_flat_shortcut_falls_back_when_a_row_holds_two_pairs():
+    cost = np.array([[1.0, 2.0, 9.0], [9.0, 9.0, 9.0], [9.0, 9.0, 0.5]])
+    allowed = np.array([[True, True, False], [False, False, False], [False, False, True]])
+    rows, cols = assign(cost, allowed)   # 3 allowed pairs for 3 rows, but row 0 has two
+    assert rows.tolist() == [0, 2] and cols.tolist() == [0, 2]
+    rows, cols = assign(cost, np.eye(3, dtype=bool)[[2, 0, 1]])
+    assert rows.tolist() == [0, 1, 2] and cols.tolist() == [2, 0, 1]
+
+
+def test_face_buffers_reused_give_fresh_results():
+    fb = kalman.FaceBuffers(12, 9)
+    for seed in (3, 4):
+        s, has_yaw, rng = _tracks(12, seed=seed)
+        z = np.vstack([rng.uniform(-5, 5, 9), rng.uniform(-5, 5, 9)])
+        w = kalman.face_weights(s[6] + 0.01, has_yaw, np.array(0.0625))
+        fresh = kalman.face_distances_rows(s, w, z)
+        kalman.face_distances_rows(s, w, z, fb)
+        for row in (kalman.A2_ROW, kalman.E2_ROW, kalman.D2_ROW):
+            np.testing.assert_array_equal(fb.buf[row], fresh.buf[row])
+
+
+def _steady_stream(frames, n=8, seed=6, yaw=True):
+    rng = np.random.default_rng(seed)
+    truth = np.column_stack([rng.uniform(1, 12, n), np.arange(n) * 1.5, rng.uniform(-np.pi, np.pi, n)])
+    return [[Detection(float(rng.uniform(0.7, 0.95)), float(x + rng.normal(0, 0.02)), float(y + rng.normal(0, 0.02)),
+                       float(a + rng.normal(0, 0.03)) if yaw else None) for x, y, a in truth] for _ in range(frames)]
+
+
+def test_remembered_covariance_terms_give_the_computed_ones_exactly(monkeypatch):
+    """A steady stream: the covariance settles on a bit-exact fixed point or two-step
+    cycle, after which the tracker reuses the gate weights, gain and updated covariance;
+    every step equals a tracker that computes them each time (its memory emptied)."""
+    calls = []
+    real_gain = kalman.gain
+    monkeypatch.setattr(kalman, "gain", lambda *a: calls.append(1) or real_gain(*a))
+    for pose in (None, np.array([0.5, -0.2, 0.1])):
+        for decision in ("paper", "sprt"):
+            calls.clear()
+            fast, plain = Tracker(TrackerConfig(decision=decision)), Tracker(TrackerConfig(decision=decision))
+            frames = _steady_stream(120)
+            for k, dets in enumerate(frames):
+                plain._cov_memo.clear()
+                a, b = fast.step(dets, 0.25 * k, pose), plain.step(dets, 0.25 * k, pose)
+                assert [t.id for t in a] == [t.id for t in b]
+                assert fast._s.tobytes() == plain._s.tobytes()
+                assert repr(fast.snapshots()) == repr(plain.snapshots())
+            fast_calls = len(calls) - (len(frames) - 1)   # plain computes the gain every step
+            assert fast_calls < len(frames) // 2, fast_calls
+
+
+def test_measurements_convert_like_np_array():
+    from fractions import Fraction
+
+    dets = [Detection(0.9, 1, 2.0, None), Detection(np.float32(0.7), np.float64(3.5), Fraction(1, 3), np.float32(0.2)),
+            Detection(True, 5.0, -1.0, 0.5)]
+    ref = np.array([[d.x for d in dets], [d.y for d in dets], [d.yaw for d in dets], [d.score for d in dets]], float)
+    tr = Tracker(TrackerConfig(nms_overlap=1.0))
+    z, has_yaw, score, all_yaw = tr._measurements(dets)
+    assert has_yaw.tolist() == [False, True, True] and not all_yaw
+    ref[2, 0] = 0.0
+    np.testing.assert_array_equal(z, ref[:3])
+    np.testing.assert_array_equal(score, ref[3])

@@ -14,6 +14,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from .kalman import count_nonzero
+
 
 def disc_iou(distance, diameter: float):
     """IoU of two discs of the same diameter whose centres are `distance` apart."""
@@ -49,7 +51,7 @@ def nms_rows(xy: np.ndarray, scores: np.ndarray, radius: float) -> np.ndarray | 
     d = xy[:2, :, None] - xy[:2, None, :]   # dx, dy of every pair in one call
     d *= d
     close = d[0] + d[1] < radius * radius
-    if np.count_nonzero(close) == m:  # the usual case: nothing overlaps (only the diagonal)
+    if count_nonzero(close) == m:  # the usual case: nothing overlaps (only the diagonal)
         return None
     order = np.argsort(-scores, kind="stable")
     close = close[order][:, order]
@@ -62,11 +64,35 @@ def nms_rows(xy: np.ndarray, scores: np.ndarray, radius: float) -> np.ndarray | 
     return np.array(keep, np.intp)
 
 
+def spread_apart(v: np.ndarray, radius: float) -> bool:
+    """True when the values v (m,) (one coordinate of m points) are pairwise at least
+    `radius` apart, so that no two of the points are closer than `radius` and `nms_rows`
+    would keep them all: the usual frame's check in three small calls instead of its m x m
+    distances. Exact, not a heuristic: a sorted gap >= radius makes every difference in that
+    coordinate >= radius (rounding is monotone), hence its square and the squared distance
+    >= radius^2. False (run `nms_rows`) when some gap is smaller."""
+    if radius <= 0:
+        return False
+    u = v.copy()
+    u.sort()   # in place: np.sort's wrapper costs as much as the sort
+    return not count_nonzero(u[1:] - u[:-1] < radius)
+
+
 def assign(cost: np.ndarray, allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Minimum-cost one-to-one assignment of rows (tracks) to columns (detections)
     among the `allowed` pairs (the gate). Returns matched (rows, cols), rows ascending."""
     if cost.size == 0:
         return np.zeros(0, np.intp), np.zeros(0, np.intp)
+    n, m = allowed.shape
+    # the usual frame: one allowed pair per row and per column. The flat indices (a 1-D
+    # nonzero: a third of the cost of the 2-D one) give it away: with n of them, sorted,
+    # the k-th lies in row k exactly when its offset from k * m is in [0, m)
+    flat = allowed.reshape(-1).nonzero()[0]
+    if flat.size == n:
+        cols = flat - np.arange(0, n * m, m)
+        cl = cols.tolist()
+        if min(cl) >= 0 and max(cl) < m and len(set(cl)) == n:
+            return np.arange(n), cols
     rows, cols = allowed.nonzero()
     rl, cl = rows.tolist(), cols.tolist()
     if len(set(rl)) == len(rl) and len(set(cl)) == len(cl):

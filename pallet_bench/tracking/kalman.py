@@ -34,6 +34,11 @@ _TWO_PI = 2 * np.pi
 # The same constants as 0-d arrays: a ufunc takes one at about half the overhead of a
 # Python float (no scalar conversion); the values, hence the results, are the same.
 PI_0D, TWO_PI_0D, ONE_0D = np.array(np.pi), np.array(_TWO_PI), np.array(1.0)
+try:  # the C function np.count_nonzero(a) calls (axis None) without its Python dispatch layer:
+    # about 0.15 us against 0.6 us, and the tracker counts several times per frame
+    from numpy._core.multiarray import count_nonzero
+except ImportError:  # NumPy 1.x
+    count_nonzero = np.count_nonzero
 
 
 def wrap(a):
@@ -44,9 +49,9 @@ def wrap(a):
 def wrap_in_place(a: np.ndarray) -> None:
     """`a[...] = wrap(a)`, the same three operations without temporaries (a per-call
     cost: the filter wraps three times per step)."""
-    np.add(a, PI_0D, out=a)
-    np.remainder(a, TWO_PI_0D, out=a)
-    np.subtract(a, PI_0D, out=a)
+    np.add(a, PI_0D, a)   # out positional: cheaper than out= (no keyword parsing)
+    np.remainder(a, TWO_PI_0D, a)
+    np.subtract(a, PI_0D, a)
 
 
 def transition(dt: float) -> np.ndarray:
@@ -141,19 +146,36 @@ def update(s: np.ndarray, z: np.ndarray, has_yaw: np.ndarray | None, r: np.ndarr
     if not s.flags.c_contiguous:  # the blocks below are views of a contiguous s
         s[...] = update(np.ascontiguousarray(s), z, has_yaw, r)
         return s
+    k = gain(s, s[P00] + r)
+    if has_yaw is not None and count_nonzero(has_yaw) < has_yaw.size:
+        k[:, 2] *= has_yaw
+    return update_with_gain(s, z, k)
+
+
+def gain(s: np.ndarray, innovation_var: np.ndarray) -> np.ndarray:
+    """K (2, 3, k) = [p00, p01] / S of a contiguous s (15, k), S (3, k) = p00 + r:
+    k[0] = k0, k[1] = k1 of every axis (`update`)."""
+    return s[6:12].reshape(2, 3, s.shape[1]) / innovation_var
+
+
+def update_with_gain(s: np.ndarray, z: np.ndarray, k: np.ndarray, covariance: np.ndarray | None = None) -> np.ndarray:
+    """`update` of a contiguous s (15, k) with its gain k (2, 3, k) given (`gain`), in place.
+    `covariance` (9, k): the covariance rows this update gives, when known (the tracker
+    remembers them: the same predicted covariance and R give the same K and P'); None:
+    computed."""
     # s as (5, 3, k): position, velocity, p00, p01, p11 blocks; pairs of blocks that get
     # the same operation (pos/vel += K nu, p00/p01 *= 1 - k0) take one call each: the
     # cost here is per call, not per element
     b = s.reshape(5, 3, s.shape[1])
     nu = z - b[0]
     wrap_in_place(nu[2])
-    k = b[2:4] / (b[2] + r)   # k[0] = k0 = p00 / S, k[1] = k1 = p01 / S
-    if has_yaw is not None and np.count_nonzero(has_yaw) < has_yaw.size:
-        k[:, 2] *= has_yaw
     b[0:2] += k * nu
     wrap_in_place(b[0, 2])
-    b[4] -= k[1] * b[3]
-    b[2:4] *= ONE_0D - k[0]
+    if covariance is not None:
+        s[6:15] = covariance
+    else:
+        b[4] -= k[1] * b[3]
+        b[2:4] *= ONE_0D - k[0]
     return s
 
 
@@ -182,46 +204,87 @@ def face_distances(s: np.ndarray, has_yaw: np.ndarray, zx: np.ndarray, zy: np.nd
     return de[0], de[1], a2
 
 
-def face_distances_z(s: np.ndarray, has_yaw: np.ndarray, z: np.ndarray, pos_var: float,
-                     slide_var: float) -> tuple[np.ndarray, np.ndarray]:
-    """(de, across2): `face_distances` of the measurements z (2+, m) (rows x, y, ...),
-    with d2 and e2 stacked as de (2, n, m) (de[0] = d2, de[1] = e2: the gate compares
-    both in one call); what the tracker calls.
+def face_weights(p: np.ndarray, has_yaw: np.ndarray, slide_var) -> np.ndarray:
+    """(2, n) [1/p - 1/(p + v), 1/(p + v)] of `face_distances` per track, p = position
+    variance + pos_var (n,), v = slide_var for a track with a yaw, 0 without."""
+    v = slide_var if count_nonzero(has_yaw) == has_yaw.size else np.where(has_yaw, slide_var, 0.0)
+    w = np.empty((2, p.shape[0]))
+    np.add(p, v, w[1])
+    np.divide(ONE_0D, w[1], w[1])
+    np.divide(ONE_0D, p, w[0])
+    np.subtract(w[0], w[1], w[0])
+    return w
+
+
+# rows of the (FACE_ROWS, n, m) buffer of `face_distances_rows`
+A2_ROW, E2_ROW, D2_ROW, SPARE_ROW = 10, 11, 12, 13
+FACE_ROWS = 14
+
+
+class FaceBuffers:
+    """The arrays `face_distances_rows` writes for n tracks and m measurements, and their
+    row views, made once per shape: at 20 x 20 creating a view or an empty array costs
+    about a fifth of a NumPy operation, and the step would make some twenty of them."""
+
+    __slots__ = ("t", "t_xy", "t_cos", "t_sin", "t_w", "t_spread", "buf", "tt", "tt_xy", "tt_cs", "tt_w",
+                 "d", "d0", "d1", "ca", "ca0", "ca1", "a2", "e2", "d2", "spare", "a2e2")
+
+    def __init__(self, n: int, m: int):
+        # per track: x, y, cos(yaw), sin(yaw), 1 / p - 1 / (p + v), 1 / (p + v)
+        t = self.t = np.empty((6, n))
+        self.t_xy, self.t_cos, self.t_sin, self.t_w, self.t_spread = t[0:2], t[2], t[3], t[4:6], t[:, :, None]
+        buf = self.buf = np.empty((FACE_ROWS, n, m))
+        self.tt, self.tt_xy, self.tt_cs, self.tt_w = buf[0:6], buf[0:2], buf[2:4], buf[4:6]
+        self.d, self.d0, self.d1 = buf[6:8], buf[6], buf[7]
+        self.ca, self.ca0, self.ca1 = buf[8:10], buf[8], buf[9]
+        self.a2, self.e2, self.d2, self.spare = buf[A2_ROW], buf[E2_ROW], buf[D2_ROW], buf[SPARE_ROW]
+        self.a2e2 = buf[A2_ROW:E2_ROW + 1]
+
+
+def face_distances_rows(s: np.ndarray, w: np.ndarray, z: np.ndarray, fb: FaceBuffers | None = None) -> FaceBuffers:
+    """`face_distances` of the tracks s (15, n) with `face_weights` w (2, n) and the
+    measurements z (2+, m) (rows x, y, ...), written into fb (new buffers when None) and
+    returned: fb.a2 (not yet zeroed for tracks without yaw), fb.e2, fb.d2, rows A2_ROW,
+    E2_ROW, D2_ROW of fb.buf, and fb.spare (SPARE_ROW) free for the caller (the tracker's
+    footprint-ring test: e2, d2 and it are then three adjacent rows, compared with their
+    limits in one call).
 
     At tracker sizes (20 x 20) the cost is per NumPy call, and an operation that
     broadcasts a (n, 1) or (1, m) operand costs 3-5 times a same-shape one; so the
     per-track terms and the detections' positions are each spread to (n, m) once, by a
     copy, and everything after is same-shape, pairs of rows taking one call (the same
-    operations on the same values as the formulas in `face_distances`' docstring)."""
-    n, m = s.shape[1], z.shape[1]
-    p = s[6] + pos_var
-    all_yaw = np.count_nonzero(has_yaw) == has_yaw.size
-    v = slide_var if all_yaw else np.where(has_yaw, slide_var, 0.0)
-    # per track: x, y, cos(yaw), sin(yaw), 1 / (p + v), 1 / p - 1 / (p + v)
-    t = np.empty((6, n))
-    t[0:2] = s[0:2]
-    np.cos(s[2], out=t[2])
-    np.sin(s[2], out=t[3])
-    np.divide(ONE_0D, p + v, out=t[4])
-    np.divide(ONE_0D, p, out=t[5])
-    t[5] -= t[4]
-    buf = np.empty((11, n, m))
-    tt, d, out = buf[0:6], buf[6:8], buf[8:11]   # out: d2, e2, a2
-    tt[...] = t[:, :, None]
+    operations on the same values as the formulas in `face_distances`' docstring; a sum
+    of two products in either order is the same float)."""
+    if fb is None:
+        fb = FaceBuffers(s.shape[1], z.shape[1])
+    fb.t_xy[...] = s[0:2]
+    np.cos(s[2], fb.t_cos)
+    np.sin(s[2], fb.t_sin)
+    fb.t_w[...] = w
+    fb.tt[...] = fb.t_spread
+    d, ca, a2, e2 = fb.d, fb.ca, fb.a2, fb.e2
     d[...] = z[:2, None, :]
-    d -= tt[0:2]                      # d[0] = dx, d[1] = dy
-    ca = d * tt[2:4]
-    across = ca[0] + ca[1]            # dx cos + dy sin: off the face line
-    np.multiply(across, across, out=out[2])
-    d *= d
-    np.add(d[0], d[1], out=out[1])    # e2
-    # along^2 = e2 - a2: d2 = a2 / p + (e2 - a2) / (p + v) = e2 / (p + v) + a2 (1/p - 1/(p + v))
-    prod = out[1:3] * tt[4:6]
-    np.add(prod[0], prod[1], out=out[0])
-    a2 = out[2]
-    if not all_yaw:
+    d -= fb.tt_xy                       # d[0] = dx, d[1] = dy
+    np.multiply(d, fb.tt_cs, ca)
+    np.add(fb.ca0, fb.ca1, a2)          # across: dx cos + dy sin, off the face line
+    np.multiply(a2, a2, a2)
+    np.multiply(d, d, d)
+    np.add(fb.d0, fb.d1, e2)
+    # along^2 = e2 - a2: d2 = a2 / p + (e2 - a2) / (p + v) = a2 (1/p - 1/(p + v)) + e2 / (p + v)
+    np.multiply(fb.a2e2, fb.tt_w, ca)
+    np.add(fb.ca0, fb.ca1, fb.d2)
+    return fb
+
+
+def face_distances_z(s: np.ndarray, has_yaw: np.ndarray, z: np.ndarray, pos_var: float,
+                     slide_var: float) -> tuple[np.ndarray, np.ndarray]:
+    """(de, across2): `face_distances` of the measurements z (2+, m) (rows x, y, ...),
+    with d2 and e2 stacked as de (2, n, m) (de[0] = d2, de[1] = e2)."""
+    fb = face_distances_rows(s, face_weights(s[6] + pos_var, has_yaw, slide_var), z)
+    a2 = fb.a2
+    if count_nonzero(has_yaw) < has_yaw.size:
         a2 *= has_yaw[:, None]
-    return out[0:2], a2
+    return np.stack([fb.d2, fb.e2]), a2
 
 
 def covariance(col: np.ndarray) -> np.ndarray:

@@ -20,7 +20,8 @@ from ..detection import Detection
 from ..errors import ConfigError, DatasetError
 from ..pallet import FACE_800, wrap_angle
 from . import kalman
-from .association import assign, nms_radius, nms_rows
+from .kalman import count_nonzero
+from .association import assign, nms_radius, nms_rows, spread_apart
 from .decision import ACCEPT, REJECT, make_rule
 
 CANDIDATE, CONFIRMED = 0, 1
@@ -141,6 +142,27 @@ class _StepLog(list):
     offset = 0
 
 
+class _GateBuffers:
+    """What the face gate writes per step for n tracks and m detections (`Tracker.
+    _face_gate_terms`), made once per shape: the distance rows (`kalman.FaceBuffers`), the
+    limits spread to the compared rows' shape (a same-shape comparison costs half one
+    that broadcasts), the comparison's and the gate's bool arrays, and their views.
+    Nothing the step returns points into them."""
+
+    __slots__ = ("fb", "ring", "compared", "limits", "within", "within_e2", "within_d2", "within_ring", "gate")
+
+    def __init__(self, n: int, m: int, face_limits: np.ndarray, ring: bool):
+        self.fb = fb = kalman.FaceBuffers(n, m)
+        k = 3 if ring else 2   # e2, d2 [, ring]: adjacent rows of fb.buf
+        self.ring = fb.spare if ring else None
+        self.compared = fb.buf[kalman.E2_ROW:kalman.E2_ROW + k]
+        self.limits = np.repeat(face_limits[:k], n * m, axis=1).reshape(k, n, m)
+        self.within = np.empty((k, n, m), bool)
+        self.within_e2, self.within_d2 = self.within[0], self.within[1]
+        self.within_ring = self.within[2] if ring else None
+        self.gate = np.empty((n, m), bool)
+
+
 class Track:
     """One tracked pallet hypothesis.
 
@@ -242,13 +264,16 @@ class Tracker:
         self.config = config if config is not None else TrackerConfig()
         c = self.config
         self._nms_radius = nms_radius(c.nms_overlap, c.footprint) if c.nms_overlap < 1.0 else 0.0
+        self._nms_radius_0d = np.array(self._nms_radius)
         self._r = np.array([[c.pos_std ** 2], [c.pos_std ** 2], [c.yaw_std ** 2]])
         self._face_gate = c.slide_std > 0 or c.gate_across > 0
         # per-step comparison constants as 0-d arrays (cheaper ufunc operands than floats)
         lo, hi = c.same_pallet_near ** 2, c.same_pallet_depth ** 2 + c.same_pallet_halfwidth ** 2
         self._ring_mid, self._ring_half = np.array(0.5 * (hi + lo)), np.array(0.5 * (hi - lo))
         self._gate_chi2, self._gate_d2 = np.array(c.gate_chi2), np.array(c.gate_distance ** 2)
-        self._gate_limits = np.array([c.gate_chi2, c.gate_distance ** 2]).reshape(2, 1, 1)
+        # limits of e2, d2 and the footprint ring's |e2 - mid| (rows of kalman.face_distances_rows)
+        self._face_limits = np.array([c.gate_distance ** 2, c.gate_chi2, 0.5 * (hi - lo)]).reshape(3, 1, 1)
+        self._gate_bufs: dict[tuple, _GateBuffers] = {}
         self._pos_var, self._slide_var = np.array(c.pos_std ** 2), np.array(c.slide_std ** 2)
         self._homogeneous = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
         self.reset()
@@ -278,6 +303,7 @@ class Tracker:
         # rate and a steady set of tracks reuse them; no broadcasting in the arithmetic)
         self._predict_dt, self._predict_ab = None, None
         self._wide_b, self._wide_r = np.zeros((kalman.WIDTH, 0)), np.zeros((3, 0))
+        self._cov_memo: list[tuple] = []   # (predicted covariance bytes, gate weights, gain, updated covariance)
         self.newly_confirmed: list[Track] = []
 
     def all_tracks(self) -> list[Track]:
@@ -345,27 +371,23 @@ class Tracker:
             if drop is not None:
                 z, has_yaw, score = z[:, ~drop], has_yaw[~drop], score[~drop]
                 m = z.shape[1]
+        gate = in_ring = cov = None
         if n and m:
             if self._face_gate:
-                de, across2 = kalman.face_distances_z(s, self._has_yaw, z, self._pos_var, self._slide_var)
-                d2, e2 = de[0], de[1]
+                d2, e2, across2, gate, in_ring, cov = self._face_gate_terms(s, z)
             else:
                 d2, e2 = kalman.distances(s, z[0], z[1], c.pos_std ** 2)
-                de = None
             if c.same_pallet_depth > 0:
-                drop = self._inside_confirmed(z, e2)
+                drop = self._inside_confirmed(z, e2, in_ring)
                 if drop is not None:
                     keep = ~drop
                     z, has_yaw, score = z[:, keep], has_yaw[keep], score[keep]
-                    d2, e2, de = d2[:, keep], e2[:, keep], None
+                    d2, e2 = d2[:, keep], e2[:, keep]
                     if self._face_gate:
-                        across2 = across2[:, keep]
+                        across2, gate = across2[:, keep], gate[:, keep]
                     m = z.shape[1]
         if n and m:
-            if de is not None:  # d2 and e2 stacked: both limits in one comparison
-                within = de <= self._gate_limits
-                gate = within[0] & within[1]
-            else:
+            if gate is None:
                 gate = (d2 <= self._gate_chi2) & (e2 <= self._gate_d2)
             if c.gate_across > 0:
                 gate &= across2 <= c.gate_across ** 2
@@ -382,7 +404,10 @@ class Tracker:
             zc = z.take(cols, axis=1)   # a quarter of z[:, cols]'s cost
             if self._wide_r.shape[1] != n:
                 self._wide_r = np.repeat(self._r, n, axis=1)
-            if all_yaw:
+            if all_yaw and cov is not None:
+                self._update_remembering(s, zc, cov)
+                self._has_yaw.fill(True)
+            elif all_yaw:
                 kalman.update(s, zc, None, self._wide_r)
                 self._has_yaw.fill(True)
             else:
@@ -390,7 +415,7 @@ class Tracker:
                 kalman.update(s, zc, hc, self._wide_r)
                 self._has_yaw |= hc
             self._last_read.fill(stamp)
-            self._rule.observe(rows, score[cols], rows[:0])
+            self._rule.observe(rows, score.take(cols), rows[:0])
             expired = None
         else:
             missed = np.ones(n, bool)
@@ -410,7 +435,7 @@ class Tracker:
                 expired = np.concatenate([expired, np.zeros(k, bool)])
 
         rejected = None
-        if np.count_nonzero(self._state) < self._state.size:  # only candidates (state 0) are judged
+        if count_nonzero(self._state) < self._state.size:  # only candidates (state 0) are judged
             pending = self._state == CANDIDATE
             verdict = self._rule.verdict()
             accepted = pending & (verdict == ACCEPT)
@@ -427,7 +452,7 @@ class Tracker:
             if not rejected.any():
                 rejected = None
 
-        ex = expired is not None and bool(np.count_nonzero(expired))
+        ex = expired is not None and bool(count_nonzero(expired))
         if ex:
             keep = ~expired
             self._log.append((stamp, self._ids[keep], self._s[:3, keep], self._has_yaw[keep]))
@@ -451,23 +476,33 @@ class Tracker:
         c = self.config
         if not detections:
             return np.zeros((3, 0)), np.zeros(0, bool), np.zeros(0), True
-        # (4, m) rows x, y, yaw, score; one list per row is the cheapest way in (yaw None -> nan)
-        a = np.array([[d.x for d in detections], [d.y for d in detections], [d.yaw for d in detections],
-                      [d.score for d in detections]], dtype=float)
+        # rows x, y, yaw, [1,] score (yaw None -> nan). With a sensor pose, the row of ones
+        # of the homogeneous transform below is built here too (cheaper than filling a
+        # NumPy row, and the score then needs no copy)
+        m = len(detections)
+        v = [d.x for d in detections]
+        v += [d.y for d in detections]
+        v += [d.yaw for d in detections]
+        fixed = self._pose is not None
+        if fixed:
+            v += [1.0] * m
+        v += [d.score for d in detections]
+        # one flat list through fromiter: a third cheaper than np.array of nested lists,
+        # the same conversion of every value (None -> nan, and the same errors)
+        a = np.fromiter(v, float, len(v)).reshape(-1, m)
         if c.min_score > 0:
-            a = a[:, a[3] >= c.min_score]
-        if a.shape[1] > 1 and self._nms_radius > 0:
-            keep = nms_rows(a, a[3], self._nms_radius)
+            a = a[:, a[-1] >= c.min_score]
+        # NMS; the usual frame (no two detections near each other, by their y alone) skips it
+        if a.shape[1] > 1 and self._nms_radius > 0 and not spread_apart(a[1], self._nms_radius_0d):
+            keep = nms_rows(a, a[-1], self._nms_radius)
             if keep is not None and keep.size < a.shape[1]:
                 a = a[:, keep]
         has_yaw = a[2] == a[2]  # not NaN
-        all_yaw = np.count_nonzero(has_yaw) == has_yaw.size
+        all_yaw = count_nonzero(has_yaw) == has_yaw.size
         if not all_yaw:
             a[2, ~has_yaw] = 0.0
-        if self._pose is None or not a.shape[1]:
-            return a[:3], has_yaw, a[3], all_yaw
-        score = a[3].copy()
-        a[3] = 1.0
+        if not fixed or not a.shape[1]:
+            return a[:3], has_yaw, a[-1], all_yaw
         px, py, pth = self._pose
         co, si = math.cos(pth), math.sin(pth)
         # one 3 x 4 product on homogeneous columns: half the time of a rotation, then a
@@ -477,10 +512,10 @@ class Tracker:
         h = self._homogeneous   # [[co, -si, 0, px], [si, co, 0, py], [0, 0, 1, pth + pi]]
         h[0, 0] = h[1, 1] = co
         h[0, 1], h[1, 0], h[0, 3], h[1, 3], h[2, 3] = -si, si, px, py, pth + math.pi
-        z = np.dot(h, a)
+        z = np.dot(h, a[:4])
         np.remainder(z[2], kalman.TWO_PI_0D, out=z[2])
         np.subtract(z[2], kalman.PI_0D, out=z[2])
-        return z, has_yaw, score, all_yaw
+        return z, has_yaw, a[4], all_yaw
 
     @staticmethod
     def _assign_confirmed_first(d2, gate, conf) -> tuple[np.ndarray, np.ndarray]:
@@ -497,16 +532,92 @@ class Tracker:
         order = np.argsort(rows, kind="stable")
         return rows[order], cols[order]
 
-    def _inside_confirmed(self, z, e2) -> np.ndarray | None:
+    def _face_gate_terms(self, s, z):
+        """(d2, e2, across2, gate, in_ring, cov) of the face gate between the tracks s
+        (15, n) and the measurements z (3, m): the distances (n, m) of
+        `kalman.face_distances`, the gate (n, m), whether some pair lies in the footprint
+        ring of `_inside_confirmed` (None when same_pallet_depth is off), and `cov`, what
+        `_update_remembering` needs (None: update as usual).
+
+        The covariance rows of the tracks never depend on the measurements, only on dt,
+        on which tracks are read and on R; at a steady rate they settle on a fixed point
+        or a two-step cycle, bit for bit (`bench`: after about 40 frames). So the terms
+        derived from the predicted covariance alone (the gate's weights, the Kalman gain,
+        the updated covariance) are kept for the last two predicted covariances seen and
+        reused when the bytes are the same again: the same operations on the same values
+        give the same results."""
+        n = s.shape[1]
+        # kept only while every track has a yaw (then the weights use one slide variance)
+        key = s[6:15].tobytes() if count_nonzero(self._has_yaw) == n else None
+        hit = None
+        if key is not None:
+            for entry in self._cov_memo:
+                if entry[0] == key:
+                    hit = entry
+                    break
+        if hit is not None:
+            w, innovation_var = hit[1], None
+        else:
+            if self._wide_r.shape[1] != n:
+                self._wide_r = np.repeat(self._r, n, axis=1)
+            innovation_var = s[6:9] + self._wide_r   # p00 + R: S of the update, p + pos_var of the gate
+            w = kalman.face_weights(innovation_var[0], self._has_yaw, self._slide_var)
+        g = self._gate_buffers(n, z.shape[1])
+        kalman.face_distances_rows(s, w, z, g.fb)
+        if g.ring is not None:
+            # the footprint ring test of `_inside_confirmed` in the spare row: e2, d2 and it
+            # are adjacent rows, compared with their three limits in one call
+            np.subtract(g.fb.e2, self._ring_mid, g.ring)
+            np.abs(g.ring, g.ring)
+            np.less_equal(g.compared, g.limits, g.within)
+            in_ring = count_nonzero(g.within_ring) > 0
+        else:
+            np.less_equal(g.compared, g.limits, g.within)
+            in_ring = None
+        gate = np.logical_and(g.within_e2, g.within_d2, g.gate)
+        a2 = g.fb.a2
+        if key is None:  # tracks without yaw have no face line: across 0
+            a2 *= self._has_yaw[:, None]
+        cov = None if key is None else (key, w, innovation_var, hit)
+        return g.fb.d2, g.fb.e2, a2, gate, in_ring, cov
+
+    def _gate_buffers(self, n, m) -> "_GateBuffers":
+        """The face gate's buffers for n tracks and m detections, kept per shape (a long
+        run sees a few dozen shapes at most; more: start again)."""
+        g = self._gate_bufs.get((n, m))
+        if g is None:
+            if len(self._gate_bufs) >= 64:
+                self._gate_bufs.clear()
+            g = self._gate_bufs[(n, m)] = _GateBuffers(n, m, self._face_limits, self.config.same_pallet_depth > 0)
+        return g
+
+    def _update_remembering(self, s, zc, cov) -> None:
+        """The Kalman update of every track (in place), each read by a detection with a
+        yaw, with the gain and covariance remembered for this predicted covariance
+        (`_face_gate_terms`), or computed and remembered."""
+        key, w, innovation_var, hit = cov
+        if hit is not None:
+            kalman.update_with_gain(s, zc, hit[2], hit[3])
+            return
+        k = kalman.gain(s, innovation_var)
+        kalman.update_with_gain(s, zc, k)
+        if len(self._cov_memo) == 2:   # a fixed point needs one, a two-step cycle two
+            del self._cov_memo[0]
+        self._cov_memo.append((key, w, k, s[6:15].copy()))
+
+    def _inside_confirmed(self, z, e2, in_ring=None) -> np.ndarray | None:
         """(m,) bool: detection j (tracking frame) lies in the footprint of a live
         confirmed track with a yaw: between `same_pallet_near` and `same_pallet_depth`
         behind its face and within `same_pallet_halfwidth` of its centre line; None when
-        none does. `e2` (n, m): squared distances, for a cheap first rejection."""
+        none does. `e2` (n, m): squared distances, for a cheap first rejection (`in_ring`:
+        its result when the caller has it)."""
         remembered = self._inside_remembered(z)
+        if in_ring is None:
+            ring = e2 - self._ring_mid
+            np.abs(ring, out=ring)
+            in_ring = count_nonzero(ring <= self._ring_half) > 0
         # the usual frame: every detection at its own track's face, none in any ring
-        ring = e2 - self._ring_mid
-        np.abs(ring, out=ring)
-        if not np.count_nonzero(ring <= self._ring_half):
+        if not in_ring:
             return remembered
         conf = (self._state == CONFIRMED) & self._has_yaw
         if not conf.any():
