@@ -19,7 +19,6 @@ Steps per scan (docs/detectors.md):
 """
 from __future__ import annotations
 
-import functools
 import itertools
 import math
 import os
@@ -31,8 +30,8 @@ from pallet_bench.detection import Detection
 from pallet_bench.errors import require
 from pallet_bench.pallet import BLOCK_DEPTH, FACE_800, PALLET_LENGTH, PALLET_WIDTH, block_rectangles
 from pallet_bench.scan import Scan
-from pallet_bench.segments import (FaceBeams, block_pair_proposals, block_runs, both_ends, breakpoint_array, face_beams,
-                                   face_regions, keep_apart, sort_by_x)
+from pallet_bench.segments import (FaceBeams, block_pair_proposals, block_runs, breakpoint_array, face_beams, face_regions,
+                                   keep_apart, sort_by_x)
 
 DEFAULT_THRESHOLD = 0.5
 BEYOND = 0.05            # metres beyond each end of the face that the beam check looks at
@@ -599,44 +598,50 @@ def _cell_sums(B: int) -> np.ndarray:
     return out
 
 
-@functools.lru_cache(maxsize=8)
-def _four_ends(h1: float, h2: float) -> np.ndarray:
-    """`segments.both_ends` of two half widths, stacked: (4, 1, 1), read-only."""
-    out = np.concatenate([both_ends(h1), both_ends(h2)])
-    out.flags.writeable = False
-    return out
-
-
 def face_beams_pair(beams, c: np.ndarray, d: np.ndarray, first: tuple[float, int],
                     second: tuple[float, int]) -> tuple[FaceBeams, FaceBeams]:
     """`segments.face_beams(beams, c, d, half_width, samples)` for the two (half_width,
-    samples) settings `first` and `second` of the same faces, element for element the
-    same numbers: the per-face terms once, both settings' ends and spans in one set of
-    calls, and every per-beam formula once over both sets of beams side by side."""
+    samples) settings `first` and `second` of the same (finite) faces, element for element
+    the same numbers: what is one number per face in plain Python floats (a few faces:
+    + - * / round as numpy's; arctan2 stays numpy's, one call), then every per-beam
+    formula once over both settings' beams side by side."""
     (h1, s1), (h2, s2) = first, second
-    dx, dy, cx, cy = d[:, :1], d[:, 1:], c[:, :1], c[:, 1:]
-    cn = dx * cy - dy * cx
-    flip = np.where(cn > 0, -1.0, 1.0)
-    n = d[:, ::-1] * (flip * _TURN)
-    cn = -np.abs(cn)
-    cd = dx * cx + dy * cy
-    ends = c + _four_ends(h1, h2) * d                   # (4, P, 2): -h1, +h1, -h2, +h2
-    ia = ((np.arctan2(ends[..., 1], ends[..., 0]) - beams.angle_min) / beams.inc).reshape(2, 2, -1)
-    i0 = np.floor(np.minimum(ia[:, 0], ia[:, 1])).astype(int)             # (2, P): per setting
-    i1 = np.ceil(np.maximum(ia[:, 0], ia[:, 1])).astype(int)
-    possible = (cn[:, 0] < -0.05) & (i1 - i0 < beams.n // 2) & (i1 >= 0) & (i0 < beams.n)
-    i0 = np.minimum(np.maximum(i0, 0), beams.n - 1)
-    span = np.minimum(np.maximum(i1, 0), beams.n - 1) - i0
-    m1, m2 = np.maximum.reduce(span, axis=1, initial=0).tolist()
-    S1, S2 = int(min(s1, m1 + 1)), int(min(s2, m2 + 1))
+    nb, inc = beams.n, beams.inc
+    (cx, cy), (dx, dy) = c.T.tolist(), d.T.tolist()
+    n0, n1, cn, cd, ex, ey = [], [], [], [], [], []
+    for x, y, u, v in zip(cx, cy, dx, dy):
+        k = u * y - v * x                               # (n . c) for n = (-dy, dx)
+        f = -1.0 if k > 0 else 1.0                      # the normal points towards the sensor
+        n0.append(v * -f)
+        n1.append(u * f)
+        cn.append(-abs(k))
+        cd.append(u * x + v * y)
+        for h in (-h1, h1, -h2, h2):                    # both ends of both settings
+            ex.append(x + h * u)
+            ey.append(y + h * v)
+    ia = ((np.arctan2(ey, ex) - beams.angle_min) / inc).tolist()
+    lo, span, possible = ([], []), ([], []), ([], [])
+    for p, k in enumerate(cn):
+        for j in (0, 1):
+            a, b = ia[4 * p + 2 * j], ia[4 * p + 2 * j + 1]
+            i0, i1 = math.floor(min(a, b)), math.ceil(max(a, b))
+            possible[j].append(k < -0.05 and i1 - i0 < nb // 2 and i1 >= 0 and i0 < nb)
+            i0 = min(max(i0, 0), nb - 1)
+            lo[j].append(i0)
+            span[j].append(min(max(i1, 0), nb - 1) - i0)
+    S1, S2 = int(min(s1, max([0, *span[0]]) + 1)), int(min(s2, max([0, *span[1]]) + 1))
+    # per-face columns as contiguous (P, 1) arrays (a strided column costs numpy more)
+    q1, q2, n0, n1, dx, dy, cn, cd = np.array([[v / max(S1 - 1, 1) for v in span[0]],
+                                               [v / max(S2 - 1, 1) for v in span[1]], n0, n1, dx, dy, cn, cd])[:, :, None]
+    lo1, lo2 = np.array(lo)[:, :, None]
     idx = np.empty((len(c), S1 + S2), int)
-    idx[:, :S1] = np.arange(S1) * (span[0, :, None] / max(S1 - 1, 1))
-    idx[:, S1:] = np.arange(S2) * (span[1, :, None] / max(S2 - 1, 1))
-    idx[:, :S1] += i0[0, :, None]
-    idx[:, S1:] += i0[1, :, None]
+    idx[:, :S1] = np.arange(S1) * q1
+    idx[:, S1:] = np.arange(S2) * q2
+    idx[:, :S1] += lo1
+    idx[:, S1:] += lo2
     cos, sin = beams.cos[idx], beams.sin[idx]
-    denom = cos * n[:, :1]
-    denom += sin * n[:, 1:]
+    denom = cos * n0
+    denom += sin * n1
     r_line = cn / denom
     along = cos * dx
     along += sin * dy
@@ -644,7 +649,7 @@ def face_beams_pair(beams, c: np.ndarray, d: np.ndarray, first: tuple[float, int
     t -= cd
     dr = beams.ranges[idx]
     dr -= r_line
-    cn = cn[:, 0]
+    n, cn, possible = np.concatenate([n0, n1], axis=1), cn[:, 0], np.array(possible)
     a, b = slice(None, S1), slice(S1, None)
     return (FaceBeams(n, cn, possible[0], idx[:, a], denom[:, a], r_line[:, a], t[:, a], dr[:, a], along[:, a]),
             FaceBeams(n, cn, possible[1], idx[:, b], denom[:, b], r_line[:, b], t[:, b], dr[:, b], along[:, b]))
