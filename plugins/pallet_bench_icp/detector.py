@@ -366,7 +366,9 @@ class ICPDetector:
         both = np.concatenate([yaw, -yaw])                  # the body yaws and their inverses'
         cos2, sin2 = np.cos(both), np.sin(both)
         cos, sin = cos2[:P], sin2[:P]
-        qx, qy = _to_body_all(pts, c, cos, sin)             # (P, N) each
+        px, py = pts[:, 0].copy(), pts[:, 1].copy()        # contiguous: both transforms read them
+        cols = np.array([cx, cy])[:, :, None]
+        qx, qy = _to_body_columns(px, py, cols[0], cols[1], cos[:, None], sin[:, None])   # (P, N) each
         # the source: returns around the modelled rows of blocks (inner rows not modelled
         # would only pull the model)
         in_src = (qx > -cfg.footprint_margin) & (qx < self._src_depth) & (np.abs(qy) < self._src_half)
@@ -401,7 +403,8 @@ class ICPDetector:
                 _kabsch_2d_rows(pts[np.concatenate(seen)], self._model_2d[np.concatenate(model)], group, count)]
         bx, by, byaw = zip(*body)
         cos, sin = np.cos(byaw), np.sin(byaw)
-        qx, qy = _to_body_all(pts, np.array(body), cos, sin)
+        cols = np.array([bx, by])[:, :, None]
+        qx, qy = _to_body_columns(px, py, cols[0], cols[1], cos[:, None], sin[:, None])
         cos, sin = cos.tolist(), sin.tolist()
         if cfg.centre_from_blocks:
             size = [len(i) for i in srcs]
@@ -661,9 +664,15 @@ def _to_body_all(pts: np.ndarray, body: np.ndarray, cos: np.ndarray | None = Non
     of the yaws, where the caller has them."""
     if cos is None:
         cos, sin = np.cos(body[:, 2]), np.sin(body[:, 2])
-    c, s = cos[:, None], sin[:, None]
-    dx = pts[:, 0] - body[:, :1]
-    dy = pts[:, 1] - body[:, 1:2]
+    return _to_body_columns(pts[:, 0], pts[:, 1], body[:, :1], body[:, 1:2], cos[:, None], sin[:, None])
+
+
+def _to_body_columns(px, py, bx, by, c, s) -> tuple[np.ndarray, np.ndarray]:
+    """`_to_body_all` from the points' x and y (N,) and the poses' x, y, cos and sin as
+    (P, 1) columns (contiguous ones: numpy broadcasts a strided column about twice as
+    slowly)."""
+    dx = px - bx
+    dy = py - by
     return c * dx + s * dy, c * dy - s * dx
 
 
