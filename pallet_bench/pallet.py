@@ -113,6 +113,15 @@ def pallet_body_frame(face_pose: np.ndarray) -> np.ndarray:
     return np.array([face_pose[0], face_pose[1], wrap_angle(face_pose[2] + np.pi)])
 
 
+def back_faces(face_poses: np.ndarray) -> np.ndarray:
+    """(P, 3) poses of the other 800 face of each pallet whose front faces are `face_poses`
+    (P, 3): PALLET_LENGTH into the pallet, its normal the other way. A EUR pallet has two
+    alike 800 faces; ground truth names one of them."""
+    p = np.asarray(face_poses, float).reshape(-1, 3)
+    return np.column_stack([p[:, 0] - PALLET_LENGTH * np.cos(p[:, 2]), p[:, 1] - PALLET_LENGTH * np.sin(p[:, 2]),
+                            wrap_angle(p[:, 2] + np.pi)])
+
+
 def other_faces(face_pose: np.ndarray) -> np.ndarray:
     """(4, 3) poses of all four faces of the pallet whose front face is `face_pose`:
     front 800, back 800, and the two 1200 sides (a pallet can be approached from any

@@ -10,8 +10,10 @@ from hypothesis import strategies as st
 
 from pallet_bench.detection import Detection
 from pallet_bench.evaluation.detection import (average_precision, evaluate_detection, frame_data,
-                                               pr_curve)
+                                               frames_from_logs, pr_curve)
 from pallet_bench.evaluation.matching import match, score_order_matches
+from pallet_bench.evaluation.records import FrameRecord, SequenceLog
+from pallet_bench.scan import GroundTruth
 
 FACING = np.pi  # a face straight ahead, facing the sensor
 
@@ -191,3 +193,18 @@ def test_match_record_geometry():
     m = evaluate_detection([frame([det(0.9, truth[0][0], truth[0][1])], truth)], 0.5).matches[0]
     assert m["range_m"] == pytest.approx(2.0) and m["face_yaw_deg"] == pytest.approx(30.0)
     assert m["yaw_error_deg"] is None and m["position_error_m"] == pytest.approx(0.0)
+
+
+def test_a_detection_on_the_back_face_of_a_pallet_seen_from_behind_is_dont_care():
+    def run(yaw, at):
+        # one pallet, its named face at (3, 0) not visible; one detection at `at`
+        truth = GroundTruth(pallets=np.array([[3.0, 0.0, yaw]]), sensor_poses=np.zeros((1, 3)),
+                            visible=np.zeros((1, 1), bool))
+        rec = FrameRecord(0, 0.0, np.zeros((0, 3)), np.zeros(0, np.int64), False,
+                          detections=[Detection(0.9, at[0], at[1], 0.0)])
+        f = frames_from_logs([SequenceLog("s", truth, [rec])])[0]
+        return evaluate_detection([f], 0.5).detection["fp"]
+
+    assert run(0.0, (1.8, 0.0)) == 0          # seen from behind: its other end, don't care
+    assert run(np.pi, (1.8, 0.0)) == 1        # in front of a pallet facing the sensor: nothing there
+    assert run(np.pi, (4.05, 0.0)) == 1       # its back block row seen through the openings: a mistake

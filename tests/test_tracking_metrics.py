@@ -242,3 +242,20 @@ def test_a_track_on_a_hidden_pallet_is_ignored_not_a_false_positive():
     # a negative sequence has no pallet to hide behind: every confirmed point is an FP
     neg = [frame(i, [], [C(2, 3.0, 3.0)]) for i in range(4)]
     assert evaluate_tracking([log("neg", neg, GroundTruth.no_pallet())], R).summary["mot"]["fp"] == 4
+
+
+@pytest.mark.parametrize("yaw, other_face", [(0.0, True), (np.pi, False)])
+def test_a_track_on_the_back_face_of_a_pallet_seen_from_behind_is_not_false(yaw, other_face):
+    # a pallet whose named face is at (3, 0): with yaw 0 its face looks away from the
+    # sensor, and its other 800 face (1.2 m nearer, at (1.8, 0)) shows the sensor the same
+    # pattern; with yaw pi the named face looks at the sensor and (1.8, 0) is in front of
+    # the pallet, where nothing is (and with the face 1.2 m the other way, (4.2, 0), the
+    # back block row seen through the openings)
+    pallet = np.array([[3.0, 0.0, yaw]])
+    truth = GroundTruth(pallets=pallet, sensor_poses=np.zeros((4, 3)), visible=np.zeros((4, 1), bool))
+    at = (1.8, 0.0) if other_face else (4.2 - 0.15, 0.0)
+    frames = [frame(i, [], [C(1, *at)], ids=[]) for i in range(4)]
+    seq = evaluate_tracking([log("back", frames, truth)], R).per_sequence[0]
+    assert seq["other_face_confirmations"] == int(other_face)
+    assert seq["false_confirmations"] == int(not other_face)
+    assert seq["mot"]["fp"] == (0 if other_face else 4)

@@ -11,7 +11,9 @@ Which frames count:
   pallets are false negatives: a crash is not a way to skip hard frames;
 - a detection that matches no visible pallet but lies within the radius of a pallet that
   is present and not visible in that frame (`hidden`: out of range, too few beams,
-  occluded) is "don't care": neither a true nor a false positive.
+  occluded), or of the back 800 face of a pallet seen from behind (its other end shows
+  the same pattern; the truth names one face), is "don't care": neither a true nor a
+  false positive.
 
 A figure the data cannot support is None (JSON null), never 0.
 """
@@ -23,7 +25,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from ..pallet import wrap_angle
-from .matching import distances, match, score_order, score_order_matches
+from .matching import back_faces_facing, distances, match, score_order, score_order_matches
 from .records import SequenceLog
 
 MATCH_RADIUS_M = 0.3
@@ -60,7 +62,8 @@ def frame_data(sequence: str, frame: int, detections, truth, hidden=None, has_pa
 
 def frames_from_logs(logs: Iterable[SequenceLog]) -> list[FrameData]:
     """The FrameData of every frame of every log, in order. Hidden faces come from the
-    log's GroundTruth (present pallets whose `visible` flag is off in that frame)."""
+    log's GroundTruth (present pallets whose `visible` flag is off in that frame, and the
+    back faces of pallets seen from behind)."""
     out = []
     for log in logs:
         gt = log.truth
@@ -68,7 +71,8 @@ def frames_from_logs(logs: Iterable[SequenceLog]) -> list[FrameData]:
             hidden = None
             if rec.truth is not None and gt.pallets is not None and gt.visible is not None and gt.pallets.shape[0]:
                 every = gt.in_sensor_frame(rec.index, visible_only=False)
-                hidden = every[~np.asarray(gt.visible[rec.index], bool), :2]
+                hidden = np.concatenate([every[~np.asarray(gt.visible[rec.index], bool), :2],
+                                         back_faces_facing(every)])
             out.append(frame_data(log.name, rec.index, rec.detections, rec.truth, hidden,
                                   rec.has_pallet, rec.error is not None))
     return out

@@ -20,6 +20,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from ..pallet import back_faces
+
 
 def distances(det_xy: np.ndarray, gt_xy: np.ndarray) -> np.ndarray:
     """(D, G) Euclidean distances between det_xy (D, 2) and gt_xy (G, 2)."""
@@ -85,3 +87,14 @@ def score_order_matches(det_xy: np.ndarray, scores: np.ndarray, gt_xy: np.ndarra
         if adj[i].size and augment(int(i), np.zeros(d.shape[1], bool)):
             flags[i] = True
     return flags
+
+
+def back_faces_facing(faces: np.ndarray) -> np.ndarray:
+    """(Q, 2) centres of the back 800 faces that show the sensor their outer side, of the
+    pallets whose named faces are `faces` (P, 3) in the sensor frame: a pallet seen from
+    behind shows the same block pattern on its other end, and a detection there is
+    "don't care" (the pallet, but not the face the truth names). From the front, the
+    back face's place holds the back block row seen through the openings, a mistake."""
+    b = back_faces(faces)
+    toward = -(b[:, 0] * np.cos(b[:, 2]) + b[:, 1] * np.sin(b[:, 2])) > 0   # sensor at the origin
+    return b[toward, :2]

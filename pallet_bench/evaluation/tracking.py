@@ -15,6 +15,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from ..errors import ConfigError
+from .matching import back_faces_facing
 from .records import SequenceLog
 
 MAX_RADIUS_M = 5.0  # a larger gate is a unit mistake (millimetres?) rather than a choice
@@ -159,10 +160,11 @@ def clear_mot(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     return c
 
 
-def _all_pallets_in_frames(log: SequenceLog) -> list[tuple[np.ndarray, np.ndarray]] | None:
-    """Every pallet (visible or not) per frame in that frame's sensor frame, (pos, ids),
-    when the log's ground truth can give it consistently with the recorded visible
-    truth; None otherwise (then the recorded visible truth is used)."""
+def _all_pallets_in_frames(log: SequenceLog) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None:
+    """Every pallet (visible or not) per frame in that frame's sensor frame, (pos, ids,
+    back faces seen from behind (Q, 2)), when the log's ground truth can give it
+    consistently with the recorded visible truth; None otherwise (then the recorded
+    visible truth is used)."""
     t = log.truth
     if t.pallets is None or t.pallets.shape[0] == 0:
         return None
@@ -175,23 +177,24 @@ def _all_pallets_in_frames(log: SequenceLog) -> list[tuple[np.ndarray, np.ndarra
         pos, ids = _frame_truth(f)
         if ids.size and (ids.max() >= allp.shape[0] or not np.allclose(allp[ids, :2], pos, atol=1e-6)):
             return None
-        out.append((allp[:, :2], np.arange(allp.shape[0])))
+        out.append((allp[:, :2], np.arange(allp.shape[0]), back_faces_facing(allp)))
     return out
 
 
 def _without_hidden(frames, everywhere, radius: float) -> tuple[list, int]:
     """CLEAR-MOT frames (gt_pos, gt_ids, hyp_pos, hyp_ids) with the confirmed tracks that
     sit on a known pallet not visible in that frame (occluded, out of the field of view)
-    and on no visible one left out, and how many were: remembering a pallet the sensor
-    cannot see is neither a false positive nor a match (as MOTChallenge ignores
-    hypotheses on occluded ground truth); `everywhere` None: nothing is left out."""
+    or on the back face of one seen from behind, and on no visible one, left out, and
+    how many were: remembering a pallet the sensor cannot see is neither a false positive
+    nor a match (as MOTChallenge ignores hypotheses on occluded ground truth), and
+    neither is finding a pallet by its other end; `everywhere` None: nothing is left out."""
     out, hidden = [], 0
     for k, f in enumerate(frames):
         gp, gi = _frame_truth(f)
         hp, hi = _confirmed(f)
         if everywhere is not None and hi.size:
-            allp, aid = everywhere[k]
-            unseen = allp[~np.isin(aid, gi)]
+            allp, aid, backs = everywhere[k]
+            unseen = np.concatenate([allp[~np.isin(aid, gi)], backs])
             if unseen.shape[0]:
                 drop = (_distances(hp, unseen) <= radius).any(axis=1)
                 if gi.size:
@@ -256,14 +259,23 @@ def _sequence(log: SequenceLog, radius: float) -> tuple[dict, list[dict], _Count
         everywhere = _all_pallets_in_frames(log)
         for t in confirmed:
             votes: dict[int, int] = {}
+            on_back = 0                          # confirmed points on a back face seen from behind
             for k, _, _, x, y in t["_confirmed"]:
-                pos, ids = everywhere[k] if everywhere is not None else _frame_truth(frames[k])
-                if ids.size:
-                    near = np.hypot(pos[:, 0] - x, pos[:, 1] - y) <= radius
-                    for g in ids[near].tolist():
-                        votes[g] = votes.get(g, 0) + 1
+                if everywhere is not None:
+                    pos, ids, backs = everywhere[k]
+                else:
+                    (pos, ids), backs = _frame_truth(frames[k]), np.zeros((0, 2))
+                near = np.hypot(pos[:, 0] - x, pos[:, 1] - y) <= radius
+                for g in ids[near].tolist():
+                    votes[g] = votes.get(g, 0) + 1
+                if not near.any() and backs.shape[0] and (np.hypot(backs[:, 0] - x, backs[:, 1] - y) <= radius).any():
+                    on_back += 1
             best = max(votes.items(), key=lambda kv: (kv[1], -kv[0]), default=None)
-            t["true"] = bool(best is not None and best[1] > len(t["_confirmed"]) / 2)
+            half = len(t["_confirmed"]) / 2
+            t["true"] = bool(best is not None and best[1] > half)
+            if not t["true"] and on_back > half:
+                t["true"] = None                 # a pallet, by the other end than the truth names
+                t["other_face"] = True
             if t["true"]:
                 g = best[0]
                 matched[g] = min(matched.get(g, np.inf), t["confirmed_at"])
@@ -290,6 +302,7 @@ def _sequence(log: SequenceLog, radius: float) -> tuple[dict, list[dict], _Count
         "confirmed_tracks": len(confirmed),
         "confirmed_true": len(matched) if known else None,
         "false_confirmations": sum(1 for t in confirmed if t["true"] is False) if known else None,
+        "other_face_confirmations": sum(1 for t in confirmed if t.get("other_face")) if kind == "poses" else None,
         "mean_time_to_confirm_s": float(np.mean(confirm_times)) if confirm_times else None,
         "mota": None if counts is None else counts.mota,
         "idf1": None if counts is None else counts.idf1,
@@ -331,6 +344,7 @@ def evaluate_tracking(logs: list[SequenceLog], match_radius: float = 0.3) -> Tra
         "pallets": total_of("pallets"),
         "confirmed_true": total_of("confirmed_true"),
         "false_confirmations": total_of("false_confirmations"),
+        "other_face_confirmations": total_of("other_face_confirmations"),
         "confirmed_tracks": sum(s["confirmed_tracks"] for s in per_seq),
         "mean_time_to_confirm_s": float(np.mean(times)) if times else None,
         "mota": total.mota if any_mot else None,
