@@ -100,3 +100,19 @@ def test_kabsch_rows_are_the_per_group_solution():
     for k, (x, y, yaw, c, s) in enumerate(_kabsch_2d_rows(a, b, group, count)):
         assert np.allclose([x, y, yaw], _kabsch_2d(a[group == k], b[group == k]), atol=1e-12)
         assert (c, s) == (np.cos(yaw), np.sin(yaw))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fitted_scores_are_the_residual_formula(det, seed):
+    """The fitted faces' residual and score (plain Python floats in `_faces`) are `_residual`
+    of the check's terms plus the fit, RMSE, width and ahead terms, and its logistic."""
+    from pallet_bench_icp.detector import _Beams
+    cfg = det.config
+    scan, _, _ = _scene(seed)
+    with np.errstate(all="ignore"):
+        score, c, d, t = det._faces(_Beams(scan, cfg.max_range))
+        check = tuple(t[k] for k in ("block_miss", "open_miss", "front", "beyond", "missing", "view", "ok"))
+        res = (det._residual(None, c, d, *check) + cfg.w_fit * (1.0 - t["fitness"]) + cfg.w_rmse * t["rmse"] / 0.01
+               + cfg.w_wide * t["wide"] + cfg.w_ahead * t["ahead"])
+        want = 1.0 / (1.0 + np.exp((res - cfg.score_offset) / cfg.score_scale))
+    assert len(score) >= 2 and _same(t["residual"], res) and _same(score, want)
