@@ -97,7 +97,7 @@ def test_kabsch_rows_are_the_per_group_solution():
     group = np.arange(3).repeat(count)
     a = rng.normal(size=(sum(count), 2))
     b = a @ np.array([[0.8, -0.6], [0.6, 0.8]]) + rng.normal(0, 0.01, a.shape) + 0.3
-    for k, (x, y, yaw, c, s) in enumerate(_kabsch_2d_rows(a, b, group, count)):
+    for k, (x, y, yaw, c, s) in enumerate(_kabsch_2d_rows(a, b, count)):
         assert np.allclose([x, y, yaw], _kabsch_2d(a[group == k], b[group == k]), atol=1e-12)
         assert (c, s) == (np.cos(yaw), np.sin(yaw))
 

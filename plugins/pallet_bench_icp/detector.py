@@ -398,9 +398,8 @@ class ICPDetector:
         # about an in-plane axis (a mirror image in 2D); its final correspondences fix the
         # 2D pose exactly (one closed-form Kabsch step in the plane per face)
         count = [len(i) for i in seen]
-        group = np.arange(len(kept)).repeat(count)
         body = [(-(co * tx + sn * ty), sn * tx - co * ty, -y) for tx, ty, y, co, sn in
-                _kabsch_2d_rows(pts[np.concatenate(seen)], self._model_2d[np.concatenate(model)], group, count)]
+                _kabsch_2d_rows(pts[np.concatenate(seen)], self._model_2d[np.concatenate(model)], count)]
         bx, by, byaw = zip(*body)
         cos, sin = np.cos(byaw), np.sin(byaw)
         cols = np.array([bx, by])[:, :, None]
@@ -689,19 +688,22 @@ def _kabsch_2d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _kabsch_2d_grouped(a: np.ndarray, b: np.ndarray, group: np.ndarray, n: int) -> np.ndarray:
     """`_kabsch_2d` of each group of point pairs (a[k], b[k]) with `group` k in 0..n-1, all
     at once: (n, 3)."""
-    return np.array([r[:3] for r in _kabsch_2d_rows(a, b, group, np.bincount(group, minlength=n).tolist())])
+    order = group.argsort(kind="stable")                # each group's pairs together, in point order
+    return np.array([r[:3] for r in _kabsch_2d_rows(a[order], b[order], np.bincount(group, minlength=n).tolist())])
 
 
-def _kabsch_2d_rows(a: np.ndarray, b: np.ndarray, group: np.ndarray, count: list[int]) -> list[tuple]:
-    """`_kabsch_2d_grouped` as rows (x, y, yaw, cos yaw, sin yaw), for `count[k]` points in
-    group k. The sums are `np.bincount`'s (in point order), of the four columns [a, b]
-    together: bin 4 * group + column; the per-group rest is plain Python floats."""
+def _kabsch_2d_rows(a: np.ndarray, b: np.ndarray, count: list[int]) -> list[tuple]:
+    """`_kabsch_2d` of consecutive groups of point pairs (a[k], b[k]), `count[g]` pairs in
+    group g, as rows (x, y, yaw, cos yaw, sin yaw). The sums are `np.bincount`'s (in point
+    order), of the four columns [a, b] together: bin 4 * group + column; the per-group rest
+    is plain Python floats."""
     n = len(count)
-    key = (group[:, None] * 4 + _COLUMNS).ravel()
+    key = (np.arange(0, 4 * n, 4).repeat(count)[:, None] + _COLUMNS).ravel()
     ab = np.concatenate([a, b], axis=1)
     mean = np.bincount(key, ab.ravel(), 4 * n).reshape(n, 4) / np.array(count, np.float64)[:, None]  # ca | cb
-    dab = ab - mean[group]
-    h = np.bincount(key, (dab[:, _H_A] * dab[:, _H_B]).ravel(), 4 * n).reshape(n, 4).tolist()   # h00 h01 h10 h11
+    dab = ab - mean.repeat(count, axis=0)
+    # the products da_i * db_j in the order h00 h01 h10 h11
+    h = np.bincount(key, (dab[:, :2, None] * dab[:, None, 2:]).ravel(), 4 * n).reshape(n, 4).tolist()
     yaw = np.arctan2([h01 - h10 for _, h01, h10, _ in h], [h00 + h11 for h00, _, _, h11 in h])
     c, s = np.cos(yaw).tolist(), np.sin(yaw).tolist()
     return [(m2 - (ck * m0 - sk * m1), m3 - (sk * m0 + ck * m1), y, ck, sk)
@@ -709,7 +711,6 @@ def _kabsch_2d_rows(a: np.ndarray, b: np.ndarray, group: np.ndarray, count: list
 
 
 _COLUMNS = np.arange(4)
-_H_A, _H_B = np.array([0, 0, 1, 1]), np.array([2, 3, 2, 3])     # the products da_i * db_j of h
 _Z_ROW, _W_ROW = [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]           # the last rows of a planar 4 x 4 pose
 _TURN = np.array([-1.0, 1.0])                                   # (x, y) -> (-y, x) after a swap
 
