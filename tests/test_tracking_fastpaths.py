@@ -187,14 +187,30 @@ def test_assign_flat_shortcut_falls_back_when_a_row_holds_two_pairs():
     assert rows.tolist() == [0, 1, 2] and cols.tolist() == [2, 0, 1]
 
 
+def test_predict_into_views_and_update_with_views_are_the_plain_ones_exactly():
+    s, _, rng = _tracks(20, seed=8)
+    a, b = kalman.predict_map(0.25, 2.0, 2.0)
+    sv = kalman.StateViews(np.empty_like(s))
+    assert kalman.predict_affine(s, a, b, sv) is sv.s
+    np.testing.assert_array_equal(sv.s, kalman.predict_affine(s, a, b))
+    z = sv.s[0:3] + rng.normal(0, 0.3, (3, 20))
+    r = np.repeat(np.array([[0.01], [0.01], [0.01]]), 20, axis=1)
+    ref = kalman.update(sv.s.copy(), z, None, r)
+    k = kalman.gain(sv.s, sv.s[6:9] + r)
+    plain = kalman.update_with_gain(sv.s.copy(), z, k)
+    np.testing.assert_array_equal(plain, ref)
+    kalman.update_with_gain(sv.s, z, k, None, sv)
+    np.testing.assert_array_equal(sv.s, ref)
+
+
 def test_face_buffers_reused_give_fresh_results():
     fb = kalman.FaceBuffers(12, 9)
     for seed in (3, 4):
         s, has_yaw, rng = _tracks(12, seed=seed)
         z = np.vstack([rng.uniform(-5, 5, 9), rng.uniform(-5, 5, 9)])
         w = kalman.face_weights(s[6] + 0.01, has_yaw, np.array(0.0625))
-        fresh = kalman.face_distances_rows(s, w, z)
-        kalman.face_distances_rows(s, w, z, fb)
+        fresh = kalman.face_distances_rows(s[0:2], s[2], w, z)
+        kalman.face_distances_rows(s[0:2], s[2], w, z, fb)
         for row in (kalman.A2_ROW, kalman.E2_ROW, kalman.D2_ROW):
             np.testing.assert_array_equal(fb.buf[row], fresh.buf[row])
 
@@ -240,3 +256,15 @@ def test_measurements_convert_like_np_array():
     ref[2, 0] = 0.0
     np.testing.assert_array_equal(z, ref[:3])
     np.testing.assert_array_equal(score, ref[3])
+
+
+def test_history_of_a_track_born_in_a_predicted_frame():
+    """Births add columns after the predict wrote its buffer: the step's log entry must
+    hold every live track (the buffer the predict wrote has only the old ones)."""
+    tr = Tracker(TrackerConfig())
+    tr.step([Detection(0.9, 2.0, 0.0, 0.1)], 0.0)
+    tr.step([Detection(0.9, 2.0, 0.0, 0.1)], 0.25)
+    tracks = tr.step([Detection(0.9, 2.0, 0.0, 0.1), Detection(0.8, 5.0, 3.0, None)], 0.5)
+    born = tracks[-1]
+    assert born.history == [(0.5, 5.0, 3.0, None)]
+    assert [h[0] for h in tracks[0].history] == [0.0, 0.25, 0.5]

@@ -11,6 +11,8 @@ without yaw) is suppressed by the same rule.
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
@@ -78,6 +80,15 @@ def spread_apart(v: np.ndarray, radius: float) -> bool:
     return not count_nonzero(u[1:] - u[:-1] < radius)
 
 
+@lru_cache(maxsize=64)
+def _row_offsets(n: int, m: int) -> np.ndarray:
+    """k * m for k < n, the flat index of row k's start in an (n, m) array (read-only:
+    cached)."""
+    a = np.arange(0, n * m, m)
+    a.setflags(write=False)
+    return a
+
+
 def assign(cost: np.ndarray, allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Minimum-cost one-to-one assignment of rows (tracks) to columns (detections)
     among the `allowed` pairs (the gate). Returns matched (rows, cols), rows ascending."""
@@ -89,7 +100,7 @@ def assign(cost: np.ndarray, allowed: np.ndarray) -> tuple[np.ndarray, np.ndarra
     # the k-th lies in row k exactly when its offset from k * m is in [0, m)
     flat = allowed.reshape(-1).nonzero()[0]
     if flat.size == n:
-        cols = flat - np.arange(0, n * m, m)
+        cols = flat - _row_offsets(n, m)
         cl = cols.tolist()
         if min(cl) >= 0 and max(cl) < m and len(set(cl)) == n:
             return np.arange(n), cols

@@ -61,8 +61,10 @@ class PaperRule:
             if self._row_starts.size != n:
                 self._row_starts = np.arange(n, dtype=np.int64) * self.window
             # flat put: cheaper than the 2-D fancy assignment, the same slots
-            self.ring.put(self._row_starts + self.reads % self._window_0d, scores)
-            self.reads += _ONE_READ
+            slots = np.remainder(self.reads, self._window_0d)
+            np.add(slots, self._row_starts, slots)
+            self.ring.put(slots, scores)
+            np.add(self.reads, _ONE_READ, self.reads)
             return
         self.ring[rows, self.reads[rows] % self.window] = scores
         self.reads[rows] += 1
@@ -101,16 +103,17 @@ class SPRTRule:
 
     def read_llr(self, scores: np.ndarray) -> np.ndarray:
         # hit_bias + a1 log(s) - b1 log1p(-s), in two buffers (the cost is per call)
+        # (out given positionally where NumPy allows: the out= keyword costs a tenth of the call)
         s = np.maximum(scores, self._lo)
         np.minimum(s, self._hi, out=s)  # np.clip costs twice as much
         out = np.log(s)
-        out *= self._a1_0d
-        out += self._bias_0d
-        np.negative(s, out=s)
-        np.log1p(s, out=s)
+        np.multiply(out, self._a1_0d, out)
+        np.add(out, self._bias_0d, out)
+        np.negative(s, s)
+        np.log1p(s, s)
         if self.b1 != 1.0:  # x * 1.0 is x: the default shape b = 2 skips it
-            s *= self._b1_0d
-        out -= s
+            np.multiply(s, self._b1_0d, s)
+        np.subtract(out, s, out)
         return out
 
     def add(self, scores: np.ndarray) -> None:
@@ -119,8 +122,8 @@ class SPRTRule:
 
     def observe(self, rows: np.ndarray, scores: np.ndarray, missed: np.ndarray) -> None:
         if rows.size == self.llr.size:  # every track read (rows sorted: all of them)
-            self.llr += self.read_llr(scores)
-            self.reads += 1
+            np.add(self.llr, self.read_llr(scores), self.llr)
+            np.add(self.reads, _ONE_READ, self.reads)
             return
         self.llr[rows] += self.read_llr(scores)
         self.reads[rows] += 1

@@ -123,14 +123,38 @@ def predict(s: np.ndarray, dt: float, accel_std: float, yaw_accel_std: float) ->
     return predict_affine(s, *predict_map(dt, accel_std, yaw_accel_std))
 
 
-def predict_affine(s: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """s' = A s + b (a new array) with its yaw row wrapped. One matrix product for all
-    tracks: cheaper than the dozen row operations it stands for. b may be (15, 1) or
-    already spread to s's width (no broadcast: cheaper, the same sums)."""
-    s = np.dot(a, s)   # the same BLAS gemm as a @ s (identical results), less dispatch
-    s += b
-    wrap_in_place(s[2])
-    return s
+class StateViews:
+    """One contiguous filter array s (15, n), the row views of it the predict and the
+    update use, and the update's scratch: the tracker predicts into one of two of these
+    per track count, alternately, instead of into a new array (at 20 tracks creating a
+    view or an array costs about a fifth of a NumPy operation)."""
+
+    __slots__ = ("s", "xy", "yaw", "pos", "pos_vel", "cov", "nu", "nu_yaw", "k_nu")
+
+    def __init__(self, s: np.ndarray):
+        n = s.shape[1]
+        self.s = s
+        b = s.reshape(5, 3, n)   # position, velocity, p00, p01, p11 blocks
+        self.xy, self.yaw, self.pos, self.pos_vel, self.cov = s[0:2], s[2], b[0], b[0:2], s[6:15]
+        self.nu = np.empty((3, n))
+        self.nu_yaw = self.nu[2]
+        self.k_nu = np.empty((2, 3, n))
+
+
+def predict_affine(s: np.ndarray, a: np.ndarray, b: np.ndarray, out: StateViews | None = None) -> np.ndarray:
+    """s' = A s + b with its yaw row wrapped: a new array, or written into out.s (which
+    must not be s) and returned. One matrix product for all tracks: cheaper than the
+    dozen row operations it stands for. b may be (15, 1) or already spread to s's width
+    (no broadcast: cheaper, the same sums)."""
+    if out is None:
+        s = np.dot(a, s)   # the same BLAS gemm as a @ s (identical results), less dispatch
+        s += b
+        wrap_in_place(s[2])
+        return s
+    np.dot(a, s, out.s)    # the same gemm, into out's memory
+    np.add(out.s, b, out.s)
+    wrap_in_place(out.yaw)
+    return out.s
 
 
 def update(s: np.ndarray, z: np.ndarray, has_yaw: np.ndarray | None, r: np.ndarray) -> np.ndarray:
@@ -158,24 +182,36 @@ def gain(s: np.ndarray, innovation_var: np.ndarray) -> np.ndarray:
     return s[6:12].reshape(2, 3, s.shape[1]) / innovation_var
 
 
-def update_with_gain(s: np.ndarray, z: np.ndarray, k: np.ndarray, covariance: np.ndarray | None = None) -> np.ndarray:
+def update_with_gain(s: np.ndarray, z: np.ndarray, k: np.ndarray, covariance: np.ndarray | None = None,
+                     views: StateViews | None = None) -> np.ndarray:
     """`update` of a contiguous s (15, k) with its gain k (2, 3, k) given (`gain`), in place.
     `covariance` (9, k): the covariance rows this update gives, when known (the tracker
     remembers them: the same predicted covariance and R give the same K and P'); None:
-    computed."""
-    # s as (5, 3, k): position, velocity, p00, p01, p11 blocks; pairs of blocks that get
-    # the same operation (pos/vel += K nu, p00/p01 *= 1 - k0) take one call each: the
-    # cost here is per call, not per element
-    b = s.reshape(5, 3, s.shape[1])
-    nu = z - b[0]
-    wrap_in_place(nu[2])
-    b[0:2] += k * nu
-    wrap_in_place(b[0, 2])
-    if covariance is not None:
-        s[6:15] = covariance
+    computed. `views`: s's `StateViews` when there is one (no views to make)."""
+    if views is not None:
+        nu = np.subtract(z, views.pos, views.nu)
+        wrap_in_place(views.nu_yaw)
+        np.multiply(k, nu, views.k_nu)
+        np.add(views.pos_vel, views.k_nu, views.pos_vel)
+        wrap_in_place(views.yaw)
+        if covariance is not None:
+            views.cov[...] = covariance
+            return s
     else:
-        b[4] -= k[1] * b[3]
-        b[2:4] *= ONE_0D - k[0]
+        # s as (5, 3, k): position, velocity, p00, p01, p11 blocks; pairs of blocks that
+        # get the same operation (pos/vel += K nu, p00/p01 *= 1 - k0) take one call each:
+        # the cost here is per call, not per element
+        b = s.reshape(5, 3, s.shape[1])
+        nu = z - b[0]
+        wrap_in_place(nu[2])
+        b[0:2] += k * nu
+        wrap_in_place(b[0, 2])
+        if covariance is not None:
+            s[6:15] = covariance
+            return s
+    b = s.reshape(5, 3, s.shape[1])
+    b[4] -= k[1] * b[3]
+    b[2:4] *= ONE_0D - k[0]
     return s
 
 
@@ -226,28 +262,33 @@ class FaceBuffers:
     row views, made once per shape: at 20 x 20 creating a view or an empty array costs
     about a fifth of a NumPy operation, and the step would make some twenty of them."""
 
-    __slots__ = ("t", "t_xy", "t_cos", "t_sin", "t_w", "t_spread", "buf", "tt", "tt_xy", "tt_cs", "tt_w",
-                 "d", "d0", "d1", "ca", "ca0", "ca1", "a2", "e2", "d2", "spare", "a2e2")
+    __slots__ = ("t", "t_xy", "t_cos", "t_sin", "t_w", "t_spread", "t_w_spread", "w", "buf", "tt", "tt_xy",
+                 "tt_cs", "tt_w", "d", "d0", "d1", "ca", "ca0", "ca1", "a2", "e2", "d2", "spare", "a2e2")
 
     def __init__(self, n: int, m: int):
         # per track: x, y, cos(yaw), sin(yaw), 1 / p - 1 / (p + v), 1 / (p + v)
         t = self.t = np.empty((6, n))
-        self.t_xy, self.t_cos, self.t_sin, self.t_w, self.t_spread = t[0:2], t[2], t[3], t[4:6], t[:, :, None]
+        self.t_xy, self.t_cos, self.t_sin, self.t_w = t[0:2], t[2], t[3], t[4:6]
+        self.t_spread, self.t_w_spread = t[0:4, :, None], t[4:6, :, None]
+        self.w = None   # the weights array spread into tt_w (the same array: not spread again)
         buf = self.buf = np.empty((FACE_ROWS, n, m))
-        self.tt, self.tt_xy, self.tt_cs, self.tt_w = buf[0:6], buf[0:2], buf[2:4], buf[4:6]
+        self.tt, self.tt_xy, self.tt_cs, self.tt_w = buf[0:4], buf[0:2], buf[2:4], buf[4:6]
         self.d, self.d0, self.d1 = buf[6:8], buf[6], buf[7]
         self.ca, self.ca0, self.ca1 = buf[8:10], buf[8], buf[9]
         self.a2, self.e2, self.d2, self.spare = buf[A2_ROW], buf[E2_ROW], buf[D2_ROW], buf[SPARE_ROW]
         self.a2e2 = buf[A2_ROW:E2_ROW + 1]
 
 
-def face_distances_rows(s: np.ndarray, w: np.ndarray, z: np.ndarray, fb: FaceBuffers | None = None) -> FaceBuffers:
-    """`face_distances` of the tracks s (15, n) with `face_weights` w (2, n) and the
-    measurements z (2+, m) (rows x, y, ...), written into fb (new buffers when None) and
+def face_distances_rows(xy: np.ndarray, yaw: np.ndarray, w: np.ndarray, z: np.ndarray,
+                        fb: FaceBuffers | None = None) -> FaceBuffers:
+    """`face_distances` of the tracks at xy (2, n) (rows 0:2 of the filter columns), yaw
+    (n,) (row 2) with `face_weights` w (2, n) and the measurements z (2+, m) (rows x, y,
+    ...), written into fb (new buffers when None) and
     returned: fb.a2 (not yet zeroed for tracks without yaw), fb.e2, fb.d2, rows A2_ROW,
     E2_ROW, D2_ROW of fb.buf, and fb.spare (SPARE_ROW) free for the caller (the tracker's
     footprint-ring test: e2, d2 and it are then three adjacent rows, compared with their
-    limits in one call).
+    limits in one call). fb keeps the spread of the weights while w is the same array (w
+    must not change in place).
 
     At tracker sizes (20 x 20) the cost is per NumPy call, and an operation that
     broadcasts a (n, 1) or (1, m) operand costs 3-5 times a same-shape one; so the
@@ -256,12 +297,15 @@ def face_distances_rows(s: np.ndarray, w: np.ndarray, z: np.ndarray, fb: FaceBuf
     operations on the same values as the formulas in `face_distances`' docstring; a sum
     of two products in either order is the same float)."""
     if fb is None:
-        fb = FaceBuffers(s.shape[1], z.shape[1])
-    fb.t_xy[...] = s[0:2]
-    np.cos(s[2], fb.t_cos)
-    np.sin(s[2], fb.t_sin)
-    fb.t_w[...] = w
+        fb = FaceBuffers(xy.shape[1], z.shape[1])
+    fb.t_xy[...] = xy
+    np.cos(yaw, fb.t_cos)
+    np.sin(yaw, fb.t_sin)
     fb.tt[...] = fb.t_spread
+    if w is not fb.w:   # the tracker passes its remembered weights (`face_weights`) again and again
+        fb.t_w[...] = w
+        fb.tt_w[...] = fb.t_w_spread
+        fb.w = w
     d, ca, a2, e2 = fb.d, fb.ca, fb.a2, fb.e2
     d[...] = z[:2, None, :]
     d -= fb.tt_xy                       # d[0] = dx, d[1] = dy
@@ -280,7 +324,7 @@ def face_distances_z(s: np.ndarray, has_yaw: np.ndarray, z: np.ndarray, pos_var:
                      slide_var: float) -> tuple[np.ndarray, np.ndarray]:
     """(de, across2): `face_distances` of the measurements z (2+, m) (rows x, y, ...),
     with d2 and e2 stacked as de (2, n, m) (de[0] = d2, de[1] = e2)."""
-    fb = face_distances_rows(s, face_weights(s[6] + pos_var, has_yaw, slide_var), z)
+    fb = face_distances_rows(s[0:2], s[2], face_weights(s[6] + pos_var, has_yaw, slide_var), z)
     a2 = fb.a2
     if count_nonzero(has_yaw) < has_yaw.size:
         a2 *= has_yaw[:, None]

@@ -303,6 +303,7 @@ class Tracker:
         # rate and a steady set of tracks reuse them; no broadcasting in the arithmetic)
         self._predict_dt, self._predict_ab = None, None
         self._wide_b, self._wide_r = np.zeros((kalman.WIDTH, 0)), np.zeros((3, 0))
+        self._state_bufs: dict[int, tuple] = {}   # n -> the two kalman.StateViews predicted into
         self._cov_memo: list[tuple] = []   # (predicted covariance bytes, gate weights, gain, updated covariance)
         self.newly_confirmed: list[Track] = []
 
@@ -365,7 +366,10 @@ class Tracker:
                 self._wide_b = self._wide_b[:, :0]   # spread again below
             if self._wide_b.shape[1] != n:
                 self._wide_b = np.repeat(self._predict_ab[1], n, axis=1)
-            s = self._s = kalman.predict_affine(s, self._predict_ab[0], self._wide_b)
+            sv = self._state_views(n, s)
+            s = self._s = kalman.predict_affine(s, self._predict_ab[0], self._wide_b, sv)
+        else:
+            sv = None   # s is updated where it is (no predict, or no tracks)
         if m and not n and self._mem.shape[1] and c.same_pallet_depth > 0:
             drop = self._inside_remembered(z)
             if drop is not None:
@@ -374,11 +378,14 @@ class Tracker:
         gate = in_ring = cov = None
         if n and m:
             if self._face_gate:
-                d2, e2, across2, gate, in_ring, cov = self._face_gate_terms(s, z)
+                d2, e2, across2, gate, in_ring, cov = self._face_gate_terms(s, z, sv)
             else:
                 d2, e2 = kalman.distances(s, z[0], z[1], c.pos_std ** 2)
             if c.same_pallet_depth > 0:
-                drop = self._inside_confirmed(z, e2, in_ring)
+                # the usual frame (no detection in any footprint ring, no pallet remembered)
+                # needs no call
+                drop = (None if in_ring is False and not self._mem.shape[1]
+                        else self._inside_confirmed(z, e2, in_ring))
                 if drop is not None:
                     keep = ~drop
                     z, has_yaw, score = z[:, keep], has_yaw[keep], score[keep]
@@ -404,9 +411,8 @@ class Tracker:
             zc = z.take(cols, axis=1)   # a quarter of z[:, cols]'s cost
             if self._wide_r.shape[1] != n:
                 self._wide_r = np.repeat(self._r, n, axis=1)
-            if all_yaw and cov is not None:
-                self._update_remembering(s, zc, cov)
-                self._has_yaw.fill(True)
+            if all_yaw and cov is not None:   # cov: every track had a yaw already
+                self._update_remembering(s, zc, cov, sv)
             elif all_yaw:
                 kalman.update(s, zc, None, self._wide_r)
                 self._has_yaw.fill(True)
@@ -513,8 +519,9 @@ class Tracker:
         h[0, 0] = h[1, 1] = co
         h[0, 1], h[1, 0], h[0, 3], h[1, 3], h[2, 3] = -si, si, px, py, pth + math.pi
         z = np.dot(h, a[:4])
-        np.remainder(z[2], kalman.TWO_PI_0D, out=z[2])
-        np.subtract(z[2], kalman.PI_0D, out=z[2])
+        yaw = z[2]
+        np.remainder(yaw, kalman.TWO_PI_0D, yaw)
+        np.subtract(yaw, kalman.PI_0D, yaw)
         return z, has_yaw, a[4], all_yaw
 
     @staticmethod
@@ -532,7 +539,19 @@ class Tracker:
         order = np.argsort(rows, kind="stable")
         return rows[order], cols[order]
 
-    def _face_gate_terms(self, s, z):
+    def _state_views(self, n, s) -> kalman.StateViews:
+        """Where this step's predict writes: of the two `kalman.StateViews` kept for n
+        tracks, the one that is not s (the last step's). A dozen track counts is a long
+        run's lot; more: start again."""
+        pair = self._state_bufs.get(n)
+        if pair is None:
+            if len(self._state_bufs) >= 64:
+                self._state_bufs.clear()
+            pair = self._state_bufs[n] = (kalman.StateViews(np.empty((kalman.WIDTH, n))),
+                                          kalman.StateViews(np.empty((kalman.WIDTH, n))))
+        return pair[1] if pair[0].s is s else pair[0]
+
+    def _face_gate_terms(self, s, z, sv=None):
         """(d2, e2, across2, gate, in_ring, cov) of the face gate between the tracks s
         (15, n) and the measurements z (3, m): the distances (n, m) of
         `kalman.face_distances`, the gate (n, m), whether some pair lies in the footprint
@@ -548,7 +567,7 @@ class Tracker:
         give the same results."""
         n = s.shape[1]
         # kept only while every track has a yaw (then the weights use one slide variance)
-        key = s[6:15].tobytes() if count_nonzero(self._has_yaw) == n else None
+        key = (s[6:15] if sv is None else sv.cov).tobytes() if count_nonzero(self._has_yaw) == n else None
         hit = None
         if key is not None:
             for entry in self._cov_memo:
@@ -563,7 +582,10 @@ class Tracker:
             innovation_var = s[6:9] + self._wide_r   # p00 + R: S of the update, p + pos_var of the gate
             w = kalman.face_weights(innovation_var[0], self._has_yaw, self._slide_var)
         g = self._gate_buffers(n, z.shape[1])
-        kalman.face_distances_rows(s, w, z, g.fb)
+        if sv is None:
+            kalman.face_distances_rows(s[0:2], s[2], w, z, g.fb)
+        else:
+            kalman.face_distances_rows(sv.xy, sv.yaw, w, z, g.fb)
         if g.ring is not None:
             # the footprint ring test of `_inside_confirmed` in the spare row: e2, d2 and it
             # are adjacent rows, compared with their three limits in one call
@@ -591,16 +613,16 @@ class Tracker:
             g = self._gate_bufs[(n, m)] = _GateBuffers(n, m, self._face_limits, self.config.same_pallet_depth > 0)
         return g
 
-    def _update_remembering(self, s, zc, cov) -> None:
+    def _update_remembering(self, s, zc, cov, sv=None) -> None:
         """The Kalman update of every track (in place), each read by a detection with a
         yaw, with the gain and covariance remembered for this predicted covariance
-        (`_face_gate_terms`), or computed and remembered."""
+        (`_face_gate_terms`), or computed and remembered. sv: s's views, if it has them."""
         key, w, innovation_var, hit = cov
         if hit is not None:
-            kalman.update_with_gain(s, zc, hit[2], hit[3])
+            kalman.update_with_gain(s, zc, hit[2], hit[3], sv)
             return
         k = kalman.gain(s, innovation_var)
-        kalman.update_with_gain(s, zc, k)
+        kalman.update_with_gain(s, zc, k, None, sv)
         if len(self._cov_memo) == 2:   # a fixed point needs one, a two-step cycle two
             del self._cov_memo[0]
         self._cov_memo.append((key, w, k, s[6:15].copy()))
@@ -611,7 +633,7 @@ class Tracker:
         behind its face and within `same_pallet_halfwidth` of its centre line; None when
         none does. `e2` (n, m): squared distances, for a cheap first rejection (`in_ring`:
         its result when the caller has it)."""
-        remembered = self._inside_remembered(z)
+        remembered = self._inside_remembered(z) if self._mem.shape[1] else None
         if in_ring is None:
             ring = e2 - self._ring_mid
             np.abs(ring, out=ring)
