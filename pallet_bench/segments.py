@@ -284,7 +284,7 @@ def beam_offsets(angles: np.ndarray, beams) -> np.ndarray:
     inc, taken modulo a turn on a full-circle scan (`beams.full_circle`), where every
     direction has its beam."""
     a = angles - beams.angle_min
-    if getattr(beams, "full_circle", False):
+    if beams.full_circle:
         a %= 2 * np.pi
     return a / beams.inc
 

@@ -60,12 +60,15 @@ def test_a_repeated_first_direction_is_dropped_not_rolled_into_the_middle():
     np.testing.assert_allclose(_sorted_points(rolled), _sorted_points(first), atol=1e-9)
 
 
+@pytest.mark.parametrize("detector", ["lines", "icp"])
 @pytest.mark.parametrize("fov", [359.5, 360.0])
 @pytest.mark.parametrize("bearing", [170.0, 180.0, -175.0])
-def test_lines_finds_a_pallet_across_the_unrolled_seam(fov, bearing):
+def test_a_pallet_across_the_unrolled_seam_is_found(detector, fov, bearing):
+    if detector == "icp":
+        pytest.importorskip("open3d", reason="the icp detector needs open3d (extra [icp])")
     scan = scan_of(ring_room(bearing), fov_deg=fov, resolution_deg=0.5)
     truth = face_pose(2.5, bearing, 0.0)
-    _, det = load_detector("lines")
+    _, det = load_detector(detector)
     found = [d for d in det.detect(scan) if d.score >= 0.5]
     assert len(found) == 1
     d = found[0]

@@ -20,8 +20,9 @@ def det():
     return load_detector("icp")[1]
 
 
-def _scene(seed: int):
-    """A room with two pallets, and random faces around them (some near a face, some not)."""
+def _scene(seed: int, fov_deg: float = 190.0):
+    """A room with two pallets, and random faces around them (some near a face, some not);
+    `fov_deg` 360: a full-circle scan (its seam rolled, its bearings taken modulo a turn)."""
     w = room()
     poses = [face_pose(1.6, 10, 15), face_pose(3.0, -25, -20)]
     for p in poses:
@@ -39,17 +40,17 @@ def _scene(seed: int):
         a, r, yaw = rng.uniform(-1.5, 1.5), rng.uniform(0.3, 6), rng.uniform(-np.pi, np.pi)
         c.append([r * np.cos(a), r * np.sin(a)])
         d.append([np.cos(yaw), np.sin(yaw)])
-    return scan_of(w, seed=seed), np.array(c), np.array(d)
+    return scan_of(w, seed=seed, fov_deg=fov_deg), np.array(c), np.array(d)
 
 
 def _same(a: np.ndarray, b: np.ndarray) -> bool:
     return a.shape == b.shape and np.array_equal(a, b, equal_nan=True)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_face_beams_pair_is_face_beams_twice(det, seed):
+@pytest.mark.parametrize("seed, fov", [(0, 190.0), (1, 190.0), (2, 190.0), (0, 360.0)])
+def test_face_beams_pair_is_face_beams_twice(det, seed, fov):
     from pallet_bench_icp.detector import _Beams, face_beams_pair
-    scan, c, d = _scene(seed)
+    scan, c, d = _scene(seed, fov)
     beams = _Beams(scan, det.config.max_range)
     first, second = (det._check_half, det.config.samples), (det._width_half, 512)
     for rows in (slice(0, 1), slice(0, 3), slice(None)):

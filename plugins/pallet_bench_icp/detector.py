@@ -30,8 +30,8 @@ from pallet_bench.detection import Detection
 from pallet_bench.errors import require
 from pallet_bench.pallet import BLOCK_DEPTH, FACE_800, PALLET_LENGTH, PALLET_WIDTH, block_rectangles
 from pallet_bench.scan import Scan
-from pallet_bench.segments import (FaceBeams, block_pair_proposals, block_runs, breakpoint_array, face_beams, face_regions,
-                                   keep_apart, sort_by_x)
+from pallet_bench.segments import (FaceBeams, beam_offsets, block_pair_proposals, block_runs, breakpoint_array, face_beams,
+                                   face_regions, is_full_circle, keep_apart, roll_seam, sort_by_x)
 
 DEFAULT_THRESHOLD = 0.5
 BEYOND = 0.05            # metres beyond each end of the face that the beam check looks at
@@ -162,10 +162,12 @@ class _Beams:
     ray directions and Cartesian points (NaN rows for no return)."""
 
     def __init__(self, scan: Scan, max_range: float, trig: dict | None = None):
+        scan = roll_seam(scan)        # a full-circle scan's seam away from what stands near
         r = scan.ranges.astype(np.float64)
         r[r > max_range] = np.nan
         self.ranges, self.n = r, scan.beams
         self.angle_min, self.inc = scan.angle_min, scan.angle_increment
+        self.full_circle = is_full_circle(scan)
         key = (self.n, self.angle_min, self.inc)
         if trig is None or key not in trig:             # one scanner's rays, computed once
             a = scan.angles()
@@ -334,7 +336,7 @@ class ICPDetector:
         reach, inc, n = self._reach, beams.inc, beams.n     # a few faces: plain Python floats
         dist = np.hypot(c[:, 0], c[:, 1]).tolist()
         half = np.arcsin([min(reach / v, 1.0) if v else 1.0 for v in dist]).tolist()
-        mid = ((np.arctan2(c[:, 1], c[:, 0]) - beams.angle_min) / inc).tolist()
+        mid = beam_offsets(np.arctan2(c[:, 1], c[:, 0]), beams).tolist()
         windows = []
         for v, h, m in zip(dist, half, mid):
             if v <= reach:                                  # the sensor is inside: every beam
@@ -621,7 +623,7 @@ def face_beams_pair(beams, c: np.ndarray, d: np.ndarray, first: tuple[float, int
         for h in (-h1, h1, -h2, h2):                    # both ends of both settings
             ex.append(x + h * u)
             ey.append(y + h * v)
-    ia = ((np.arctan2(ey, ex) - beams.angle_min) / inc).tolist()
+    ia = beam_offsets(np.arctan2(ey, ex), beams).tolist()
     lo, span, possible = ([], []), ([], []), ([], [])
     for p, k in enumerate(cn):
         for j in (0, 1):

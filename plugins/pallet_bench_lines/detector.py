@@ -148,7 +148,7 @@ class LinesDetector:
         if scan.beams < 3:
             return []
         with np.errstate(all="ignore"):   # NaN ranges and parallel rays are expected here
-            return self._detect(_Beams(roll_seam(scan), cfg.max_range).cluster(cfg.jump_min, cfg.jump_ratio))
+            return self._detect(_Beams(scan, cfg.max_range).cluster(cfg.jump_min, cfg.jump_ratio))
 
     def _detect(self, beams: "_Beams") -> list[Detection]:
         cfg = self.config
@@ -592,9 +592,11 @@ def _trig(n: int, angle_min: float, inc: float) -> tuple[np.ndarray, np.ndarray]
 
 class _Beams:
     """The scan's beams as the detector needs them: ranges (NaN beyond max_range), angles,
-    Cartesian points and the breakpoint clusters."""
+    Cartesian points and the breakpoint clusters (a full-circle scan's seam rolled away
+    from what stands near: `segments.roll_seam`)."""
 
     def __init__(self, scan: Scan, max_range: float):
+        scan = roll_seam(scan)
         r = scan.ranges.astype(np.float64)
         r[r > max_range] = np.nan
         self.ranges, self.n = r, scan.beams
