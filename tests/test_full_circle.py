@@ -74,3 +74,17 @@ def test_a_pallet_across_the_unrolled_seam_is_found(detector, fov, bearing):
     d = found[0]
     assert np.hypot(d.x - truth[0], d.y - truth[1]) < 0.03
     assert abs((d.yaw - truth[2] + np.pi) % (2 * np.pi) - np.pi) < np.radians(3)
+
+
+def test_icp_source_window_across_the_seam_goes_on_at_the_other_end():
+    pytest.importorskip("open3d", reason="the icp detector needs open3d (extra [icp])")
+    from pallet_bench_icp.detector import _Beams
+    # an even ring of returns 3 m away: the seam stays where it is (k = 0, at -180 deg)
+    scan = Scan.create(np.full(720, 3.0), -np.pi, np.radians(0.5))
+    _, det = load_detector("icp")
+    beams = _Beams(scan, det.config.max_range)
+    assert beams.full_circle and beams.angle_min == scan.angle_min
+    pts = det._near_points(beams, np.array([[-3.0, 0.001]]))    # a face just left of straight behind
+    bearing = np.degrees(np.arctan2(pts[:, 1], pts[:, 0]))
+    assert (bearing > 150).any() and (bearing < -150).any()     # both sides of the seam
+    assert np.abs(bearing).min() > 90                          # and nothing ahead

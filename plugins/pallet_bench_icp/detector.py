@@ -341,7 +341,13 @@ class ICPDetector:
         for v, h, m in zip(dist, half, mid):
             if v <= reach:                                  # the sensor is inside: every beam
                 h = math.pi
-            windows.append((max(math.floor(m - h / inc), 0), min(math.ceil(m + h / inc) + 1, n)))
+            a, b = math.floor(m - h / inc), math.ceil(m + h / inc) + 1
+            if beams.full_circle and b - a < n:             # a window across the seam goes on at the other end
+                if a < 0:
+                    windows.append((n + a, n))
+                if b > n:
+                    windows.append((0, b - n))
+            windows.append((max(a, 0), min(b, n)))
         if (0, beams.n) in windows:                         # often, near a pallet: every return
             return beams.pts
         use = np.zeros(beams.n, bool)
