@@ -6,6 +6,7 @@ order of points along each cluster and segment.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 
@@ -275,8 +276,8 @@ def roll_seam(scan, clear_deg: float = 15.0):
     def roll(a):
         return None if a is None else np.roll(a[:n], -k)
     angle_min = float(np.angle(np.exp(1j * (scan.angle_min + k * inc)))) if k else scan.angle_min
-    return type(scan)(roll(scan.ranges), angle_min, inc, scan.stamp, scan.range_min, scan.range_max,
-                      roll(scan.intensities), roll(scan.flags), scan.odom)
+    return dataclasses.replace(scan, ranges=roll(scan.ranges), angle_min=angle_min,
+                               intensities=roll(scan.intensities), flags=roll(scan.flags))
 
 
 def beam_offsets(angles: np.ndarray, beams) -> np.ndarray:
