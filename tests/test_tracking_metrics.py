@@ -51,7 +51,7 @@ def test_perfect_tracking():
     assert seq["confirmed_true"] == 1 and seq["false_confirmations"] == 0
     assert seq["mean_time_to_confirm_s"] == pytest.approx(0.5)  # visible from frame 0, confirmed in frame 2
     assert res.tracks == [{"sequence": "p", "id": 1, "first_stamp": 0.5, "last_stamp": 1.25,
-                           "confirmed_at": 0.5, "final_state": "confirmed", "true": True}]
+                           "confirmed_at": 0.5, "final_state": "confirmed", "true": True, "other_face": False}]
 
 
 def test_a_false_positive():
@@ -259,3 +259,5 @@ def test_a_track_on_the_back_face_of_a_pallet_seen_from_behind_is_not_false(yaw,
     assert seq["other_face_confirmations"] == int(other_face)
     assert seq["false_confirmations"] == int(not other_face)
     assert seq["mot"]["fp"] == (0 if other_face else 4)
+    track = evaluate_tracking([log("back", frames, truth)], R).tracks[0]
+    assert track["other_face"] is other_face and track["true"] is (None if other_face else False)

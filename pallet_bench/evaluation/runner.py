@@ -475,11 +475,12 @@ def _details(ev, trk, seqs: dict, logs: dict, trackers: dict, det_ms, trk_ms) ->
                           "tracks_total": len(tracks),
                           "tracks": [{"id": t["id"], "start": rel(t["first_stamp"]), "end": rel(t["last_stamp"]),
                                       "confirmed_at": rel(t.get("confirmed_at")),
-                                      "final_state": t["final_state"], "true": t.get("true")} for t in shown]})
+                                      "final_state": t["final_state"], "true": t.get("true"),
+                                      "other_face": bool(t.get("other_face"))} for t in shown]})
         hist = {tr.id: tr.history for tr in trackers[name].all_tracks()} if name in trackers else {}
         for t in conf:
             confirmed.append({"sequence": name, "id": t["id"], "true": t.get("true"),
-                              "confirmed_at": _r(t["confirmed_at"], 6),
+                              "other_face": bool(t.get("other_face")), "confirmed_at": _r(t["confirmed_at"], 6),
                               "history": [[_r(s, 4), _r(x, 4), _r(y, 4), None if yaw is None else _r(yaw, 4)]
                                           for s, x, y, yaw in _every(hist.get(t["id"], []), MAX_HISTORY_POINTS)]})
     # a handful of frames for the report, each frame once (the first reason wins)

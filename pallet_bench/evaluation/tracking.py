@@ -232,7 +232,7 @@ def _sequence(log: SequenceLog, radius: float) -> tuple[dict, list[dict], _Count
         else:
             final = "expired" if conf else "ended"
         tracks.append({"sequence": log.name, "id": tid, "first_stamp": tr[0][1], "last_stamp": tr[-1][1],
-                       "confirmed_at": conf[0][1] if conf else None, "final_state": final, "true": None,
+                       "confirmed_at": conf[0][1] if conf else None, "final_state": final, "true": None, "other_face": False,
                        "_confirmed": conf})
     confirmed = [t for t in tracks if t["confirmed_at"] is not None]
 
