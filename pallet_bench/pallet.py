@@ -108,29 +108,32 @@ def block_rectangles() -> np.ndarray:
 
 
 def pallet_body_frame(face_pose: np.ndarray) -> np.ndarray:
-    """The frame of `block_rectangles` for a pallet whose front face has `face_pose`."""
+    """The frame of `block_rectangles` for a pallet whose front face has `face_pose`
+    (3,), or for each of many (..., 3)."""
     face_pose = np.asarray(face_pose, float)
-    return np.array([face_pose[0], face_pose[1], wrap_angle(face_pose[2] + np.pi)])
+    return np.concatenate([face_pose[..., :2], wrap_angle(face_pose[..., 2:] + np.pi)], axis=-1)
+
+
+# the four faces of a pallet in its body frame (`block_rectangles`' frame): front 800,
+# back 800, the two 1200 sides, each with its normal pointing out of the pallet
+_FACES_IN_BODY = np.array([
+    [0.0, 0.0, np.pi],
+    [PALLET_LENGTH, 0.0, 0.0],
+    [PALLET_LENGTH / 2, PALLET_WIDTH / 2, np.pi / 2],
+    [PALLET_LENGTH / 2, -PALLET_WIDTH / 2, -np.pi / 2],
+])
+_FACES_IN_BODY.flags.writeable = False
 
 
 def back_faces(face_poses: np.ndarray) -> np.ndarray:
     """(P, 3) poses of the other 800 face of each pallet whose front faces are `face_poses`
-    (P, 3): PALLET_LENGTH into the pallet, its normal the other way. A EUR pallet has two
-    alike 800 faces; ground truth names one of them."""
-    p = np.asarray(face_poses, float).reshape(-1, 3)
-    return np.column_stack([p[:, 0] - PALLET_LENGTH * np.cos(p[:, 2]), p[:, 1] - PALLET_LENGTH * np.sin(p[:, 2]),
-                            wrap_angle(p[:, 2] + np.pi)])
+    (P, 3): `other_faces`' second row for many pallets at once. A EUR pallet has two alike
+    800 faces; ground truth names one of them."""
+    return compose(pallet_body_frame(np.asarray(face_poses, float).reshape(-1, 3)), _FACES_IN_BODY[1])
 
 
 def other_faces(face_pose: np.ndarray) -> np.ndarray:
     """(4, 3) poses of all four faces of the pallet whose front face is `face_pose`:
     front 800, back 800, and the two 1200 sides (a pallet can be approached from any
     side; the 1200 faces are a different `FaceModel`)."""
-    body = pallet_body_frame(face_pose)
-    local = np.array([
-        [0.0, 0.0, np.pi],
-        [PALLET_LENGTH, 0.0, 0.0],
-        [PALLET_LENGTH / 2, PALLET_WIDTH / 2, np.pi / 2],
-        [PALLET_LENGTH / 2, -PALLET_WIDTH / 2, -np.pi / 2],
-    ])
-    return compose(np.broadcast_to(body, local.shape), local)
+    return compose(np.broadcast_to(pallet_body_frame(face_pose), _FACES_IN_BODY.shape), _FACES_IN_BODY)
