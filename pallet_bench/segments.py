@@ -351,9 +351,16 @@ def face_beams(beams, c: np.ndarray, d: np.ndarray, half_width: float, samples: 
     # which glibc keeps returning to the system and faulting back in
     idx = (np.arange(S) * (span[:, None] / max(S - 1, 1))).astype(int)
     idx += i0[:, None]
+    return FaceBeams(n, cn[:, 0], possible, idx, *beam_terms(beams, idx, n[:, :1], n[:, 1:], cn, cd, dx, dy))
+
+
+def beam_terms(beams, idx: np.ndarray, nx, ny, cn, cd, dx, dy):
+    """`FaceBeams`' per-beam arrays (denom, r_line, t, dr, along), each shaped as `idx`
+    (P, S), of the beams `idx` across P faces given by (P, 1) columns: the normal
+    (nx, ny) towards the sensor, its offset cn, cd = d . c and the direction (dx, dy)."""
     cos, sin = beams.cos[idx], beams.sin[idx]
-    denom = cos * n[:, :1]
-    denom += sin * n[:, 1:]
+    denom = cos * nx
+    denom += sin * ny
     r_line = cn / denom
     along = cos * dx
     along += sin * dy
@@ -361,8 +368,7 @@ def face_beams(beams, c: np.ndarray, d: np.ndarray, half_width: float, samples: 
     t -= cd
     dr = beams.ranges[idx]
     dr -= r_line
-    cn = cn[:, 0]
-    return FaceBeams(n, cn, possible, idx, denom, r_line, t, dr, along)
+    return denom, r_line, t, dr, along
 
 
 def block_pair_proposals(anchors: np.ndarray, centres: np.ndarray, spacing_tol: float,

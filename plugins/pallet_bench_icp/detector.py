@@ -30,8 +30,9 @@ from pallet_bench.detection import Detection
 from pallet_bench.errors import require
 from pallet_bench.pallet import BLOCK_DEPTH, FACE_800, PALLET_LENGTH, PALLET_WIDTH, block_rectangles
 from pallet_bench.scan import Scan
-from pallet_bench.segments import (FaceBeams, beam_offsets, block_pair_proposals, block_runs, breakpoint_array, face_beams,
-                                   face_regions, is_full_circle, keep_apart, roll_seam, sort_by_x)
+from pallet_bench.segments import (FaceBeams, beam_offsets, beam_terms, block_pair_proposals, block_runs,
+                                   breakpoint_array, face_beams, face_regions, is_full_circle, keep_apart, roll_seam,
+                                   sort_by_x)
 
 DEFAULT_THRESHOLD = 0.5
 BEYOND = 0.05            # metres beyond each end of the face that the beam check looks at
@@ -649,16 +650,7 @@ def face_beams_pair(beams, c: np.ndarray, d: np.ndarray, first: tuple[float, int
     idx[:, S1:] = np.arange(S2) * q2
     idx[:, :S1] += lo1
     idx[:, S1:] += lo2
-    cos, sin = beams.cos[idx], beams.sin[idx]
-    denom = cos * n0
-    denom += sin * n1
-    r_line = cn / denom
-    along = cos * dx
-    along += sin * dy
-    t = along * r_line
-    t -= cd
-    dr = beams.ranges[idx]
-    dr -= r_line
+    denom, r_line, t, dr, along = beam_terms(beams, idx, n0, n1, cn, cd, dx, dy)
     n, cn, possible = np.concatenate([n0, n1], axis=1), cn[:, 0], np.array(possible)
     a, b = slice(None, S1), slice(S1, None)
     return (FaceBeams(n, cn, possible[0], idx[:, a], denom[:, a], r_line[:, a], t[:, a], dr[:, a], along[:, a]),
