@@ -617,7 +617,7 @@ def face_beams_pair(beams, c: np.ndarray, d: np.ndarray, first: tuple[float, int
     + - * / round as numpy's; arctan2 stays numpy's, one call), then every per-beam
     formula once over both settings' beams side by side."""
     (h1, s1), (h2, s2) = first, second
-    nb, inc = beams.n, beams.inc
+    nb = beams.n
     (cx, cy), (dx, dy) = c.T.tolist(), d.T.tolist()
     n0, n1, cn, cd, ex, ey = [], [], [], [], [], []
     for x, y, u, v in zip(cx, cy, dx, dy):
