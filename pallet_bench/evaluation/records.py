@@ -13,7 +13,6 @@ from ..errors import DatasetError, UserError
 from ..scan import GroundTruth
 
 
-
 def std_stream(path):
     """sys.stdout / sys.stderr for their /dev and /proc names, else None: an output (the
     `--detections` JSONL, the results JSON) given as one of them is written through
@@ -24,6 +23,7 @@ def std_stream(path):
 
     return {"/dev/stdout": sys.stdout, "/proc/self/fd/1": sys.stdout,
             "/dev/stderr": sys.stderr, "/proc/self/fd/2": sys.stderr}.get(os.fspath(path))
+
 
 @dataclass(frozen=True)
 class TrackSnapshot:
