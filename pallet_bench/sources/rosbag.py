@@ -12,9 +12,12 @@ read before the break (`truncated_after`, the message count at the break). Both 
 reported by `inspect` and warned about on stderr.
 
 Odometry, where the bag has it, is interpolated to the scan stamps into `Scan.odom`:
-the first `nav_msgs/Odometry` topic, else `/tf` transforms from an `odom` frame to the
-base frame (`base_link`/`base_footprint`); yaw from the quaternion. It is the pose of
-the vehicle base in the odometry frame (the laser's mounting offset is not applied).
+the first `nav_msgs/Odometry` topic, else the moving tf transform from an odometry frame
+(`odom`, `odom_combined`, ...) to the base (`rostf.TfTree.odometry_edge`); yaw from the
+quaternion. `Scan.odom` is the laser's pose, so the base's pose is composed with the
+laser's mount on the base, read from the bag's static transforms (`/tf_static`, or
+unchanging ones on `/tf`); a laser mounted upside down has its scan mirrored back. A bag
+with odometry but no such transforms gives the base's pose, with a warning.
 Scans more than 0.2 s outside the odometry's time span get none.
 Ground truth is "unknown": a bag says nothing about pallets.
 """
@@ -30,11 +33,10 @@ import numpy as np
 from ..errors import DatasetError, require
 from ..scan import GroundTruth, Scan, ScanSequence
 from .base import Source, span_problem
+from .rostf import BASE_FRAMES, TF_TYPES, Mount, TfTree, frame_name
 
 LASER = "sensor_msgs/msg/LaserScan"
 ODOM = "nav_msgs/msg/Odometry"
-TF = "tf2_msgs/msg/TFMessage"
-BASE_FRAMES = ("base_link", "base_footprint")
 ODOM_SLACK_S = 0.2
 log = logging.getLogger(__name__)
 
@@ -91,6 +93,7 @@ class RosbagSource(Source):
         self.corrupt_skipped: dict[str, int] = {}
         self.truncated_after: dict[str, int] = {}
         self.odometry_from: str | None = None
+        self.mounts: dict[str, dict | None] = {}
         with self._reader() as r:
             lasers = sorted(c.topic for c in r.connections if c.msgtype == LASER)
             if not lasers:
@@ -105,7 +108,10 @@ class RosbagSource(Source):
         hl = require("rosbags.highlevel", "ros", "ROS bags")
         ts = require("rosbags.typesys", "ros", "ROS bags")
         try:
-            reader = hl.AnyReader([self.path], default_typestore=ts.get_typestore(ts.Stores.ROS1_NOETIC))
+            # the message types for a bag that does not carry their definitions (ROS 2 bags before
+            # Iron): ROS 1 and ROS 2 headers differ (ROS 1's has `seq`), so each kind needs its own
+            store = ts.Stores.ROS1_NOETIC if self.path.suffix == ".bag" else ts.Stores.ROS2_HUMBLE
+            reader = hl.AnyReader([self.path], default_typestore=ts.get_typestore(store))
             reader.open()
         except Exception as exc:  # rosbags raises several types for broken files; one line for the user
             raise DatasetError(f"{self.path}: not a readable ROS bag ({type(exc).__name__}: {exc})") from None
@@ -118,37 +124,60 @@ class RosbagSource(Source):
     def bag_name(self) -> str:
         return self.path.stem if self.path.is_file() else self.path.name
 
-    def _odometry(self, r) -> np.ndarray | None:
-        """(K, 4) t, x, y, yaw of the base in the odometry frame, sorted by t."""
-        rows = []
+    @staticmethod
+    def _tf_tree(r) -> TfTree:
+        tree = TfTree()
+        for c in [c for c in r.connections if c.msgtype in TF_TYPES]:
+            static = c.topic.rstrip("/").endswith("tf_static")
+            for t, m in _decoded(r, [c], _Damage()):      # damaged tf: fewer transforms
+                for tr in m.transforms:
+                    tree.add(tr, _stamp(tr.header, t), static)
+        return tree
+
+    def _laser_frame(self, r, topic: str) -> str:
+        conns = [c for c in r.connections if c.topic == topic and c.msgtype == LASER]
+        for _, m in _decoded(r, conns, _Damage()):
+            return frame_name(m.header.frame_id)
+        return ""
+
+    def _odometry(self, r, tree: TfTree, laser_frames: list[str]) -> tuple[np.ndarray | None, str | None]:
+        """((K, 4) t, x, y, yaw of the base in the odometry frame, sorted by t, the base
+        frame's name) or (None, None)."""
+        rows, base = [], None
         odom = [c for c in r.connections if c.msgtype == ODOM]
         if odom:
             self.odometry_from = odom[0].topic
             for t, m in _decoded(r, odom[:1], _Damage()):   # damaged odometry: fewer samples to interpolate
                 p = m.pose.pose
+                base = base or frame_name(m.child_frame_id) or None
                 rows.append((_stamp(m.header, t), p.position.x, p.position.y, _yaw(p.orientation)))
-        else:
-            tf = [c for c in r.connections if c.msgtype == TF and c.topic == "/tf"]
-            if not tf:                     # messages(connections=[]) would mean every topic
-                return None
-            for t, m in _decoded(r, tf, _Damage()):
-                for tr in m.transforms:
-                    parent = tr.header.frame_id.lstrip("/")
-                    child = tr.child_frame_id.lstrip("/")
-                    if parent.endswith("odom") and child in BASE_FRAMES:
-                        self.odometry_from = f"/tf {parent} -> {child}"
-                        v = tr.transform
-                        rows.append((_stamp(tr.header, t), v.translation.x, v.translation.y, _yaw(v.rotation)))
+        elif (edge := tree.odometry_edge(laser_frames)) is not None:
+            self.odometry_from = f"/tf {edge[0]} -> {edge[1]}"
+            base = edge[1]
+            rows = tree.series(base).tolist()
         if len(rows) < 2:
-            return None
+            return None, None
         a = np.array(rows, np.float64)
-        a = a[np.argsort(a[:, 0], kind="stable")]
-        return a
+        return a[np.argsort(a[:, 0], kind="stable")], base
+
+    @staticmethod
+    def _mount(tree: TfTree, base: str | None, frame: str) -> Mount | None:
+        """The laser's mount on the odometry's base, or (no odometry) on the base frame it hangs from."""
+        if not frame:
+            return None
+        if base is None:
+            base = next((a for a in tree.ancestors(frame) if a.rsplit("/", 1)[-1] in BASE_FRAMES), None)
+        return tree.mount(base, frame) if base else None
 
     def sequences(self) -> Iterator[ScanSequence]:
         with self._reader() as r:
-            odom = self._odometry(r)
+            tree = self._tf_tree(r)
+            frames = {topic: self._laser_frame(r, topic) for topic in self.topics}
+            odom, base = self._odometry(r, tree, list(frames.values()))
             for topic in self.topics:
+                mount = self._mount(tree, base, frames[topic])
+                self.mounts[topic] = None if mount is None else mount.as_dict()
+                flip = -1.0 if mount is not None and mount.mirrored else 1.0   # upside down: mirror back
                 conns = [c for c in r.connections if c.topic == topic and c.msgtype == LASER]
                 scans: list[Scan] = []
                 dropped = 0
@@ -166,7 +195,7 @@ class RosbagSource(Source):
                             raise DatasetError(problem)
                         inten = np.asarray(m.intensities, np.float32)
                         scans.append(Scan.create(
-                            ranges, float(m.angle_min), float(m.angle_increment), stamp,
+                            ranges, flip * float(m.angle_min), flip * float(m.angle_increment), stamp,
                             range_min=float(m.range_min), range_max=float(m.range_max),
                             intensities=inten if inten.size == ranges.size and ranges.size else None))
                 except DatasetError as exc:
@@ -193,22 +222,31 @@ class RosbagSource(Source):
                                        f"inf or outside range_min={s.range_min:g}, range_max={s.range_max:g})")
                 self.duplicates_dropped[topic] = dropped
                 if odom is not None:
-                    scans = self._with_odom(scans, odom)
+                    if mount is None:
+                        log.warning("%s %s: no static tf from the odometry's base %s to the laser frame '%s': "
+                                    "the odometry is the base's pose, and a laser off the base's centre sees "
+                                    "static objects move when the vehicle turns", self.path, topic, base, frames[topic])
+                    scans = self._with_odom(scans, odom, mount)
                 yield ScanSequence(f"{self.bag_name}/{topic.lstrip('/')}", scans, GroundTruth.unknown(),
-                                   {"file": str(self.path), "topic": topic, "odometry": self.odometry_from})
+                                   {"file": str(self.path), "topic": topic, "odometry": self.odometry_from,
+                                    "mount": self.mounts[topic]})
 
     @staticmethod
-    def _with_odom(scans: list[Scan], odom: np.ndarray) -> list[Scan]:
+    def _with_odom(scans: list[Scan], odom: np.ndarray, mount: Mount | None) -> list[Scan]:
+        """The scans with the base's pose interpolated to their stamps, composed with the mount."""
         t = np.array([s.stamp for s in scans])
         yaw = np.unwrap(odom[:, 3])
         x, y = np.interp(t, odom[:, 0], odom[:, 1]), np.interp(t, odom[:, 0], odom[:, 2])
         th = np.angle(np.exp(1j * np.interp(t, odom[:, 0], yaw)))
+        poses = np.stack([x, y, th], axis=1)
+        if mount is not None:
+            poses = mount.sensor_poses(poses)
         inside = (t >= odom[0, 0] - ODOM_SLACK_S) & (t <= odom[-1, 0] + ODOM_SLACK_S)
         return [Scan(s.ranges, s.angle_min, s.angle_increment, s.stamp, s.range_min, s.range_max,
-                     s.intensities, s.flags, np.array([x[i], y[i], th[i]]) if inside[i] else None)
+                     s.intensities, s.flags, poses[i].copy() if inside[i] else None)
                 for i, s in enumerate(scans)]
 
     def extra_info(self) -> dict:
-        return {"rosbag": {"topics": self.topics, "odometry": self.odometry_from,
+        return {"rosbag": {"topics": self.topics, "odometry": self.odometry_from, "laser_mounts": self.mounts,
                            "duplicates_dropped": self.duplicates_dropped, "corrupt_skipped": self.corrupt_skipped,
                            "truncated_after": self.truncated_after}}

@@ -1,0 +1,142 @@
+"""A bag's tf tree, reduced to what planar tracking needs: where a laser sits on the
+vehicle (its *mount*, from transforms that never change) and the vehicle base's pose in
+the odometry frame over time.
+
+ROS keeps a laser's place on the vehicle in tf: on `/tf_static`, or on `/tf` repeated
+with unchanging values (tf1's static_transform_publisher). `Scan.odom` is the *sensor's*
+pose, so the base's odometry pose is composed with the laser's mount. Without it, a
+laser mounted 0.3 m ahead of the base would see a static pallet swing 0.3 m x the turn
+angle whenever the vehicle turns, and a rear laser (mounted facing back) would see the
+world drive the wrong way. A laser mounted upside down (its z axis pointing down) sees
+the world mirrored: its scan is mirrored back (`Mount.mirrored`).
+
+Only the planar part is kept: x, y and the yaw of the laser's x axis in the base's
+x-y plane; height, small tilts and the base's roll and pitch are dropped.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
+BASE_FRAMES = ("base_footprint", "base_link")
+MAX_CHAIN = 32            # frames between a laser and the base; more means a loop in a broken tree
+
+
+def frame_name(name: str) -> str:
+    """tf frame ids without the leading slash ROS 1 allowed ("/base_link" is "base_link")."""
+    return name.lstrip("/")
+
+
+def rotation(q) -> np.ndarray:
+    """The 3 x 3 rotation of a quaternion message (x, y, z, w; normalised here)."""
+    x, y, z, w = q.x, q.y, q.z, q.w
+    n = np.sqrt(x * x + y * y + z * z + w * w) or 1.0
+    x, y, z, w = x / n, y / n, z / n, w / n
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def planar_yaw(R: np.ndarray) -> float:
+    """The yaw of a rotation's x axis projected on the parent's x-y plane."""
+    return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+@dataclass(frozen=True)
+class Mount:
+    """A laser's planar pose in the base frame, and whether it is mounted upside down."""
+
+    base: str
+    frame: str
+    x: float
+    y: float
+    yaw: float
+    mirrored: bool
+
+    def sensor_poses(self, base_poses: np.ndarray) -> np.ndarray:
+        """(K, 3) x, y, yaw of the laser in the odometry frame from the base's (K, 3)."""
+        b = np.asarray(base_poses, np.float64).reshape(-1, 3)
+        c, s = np.cos(b[:, 2]), np.sin(b[:, 2])
+        yaw = np.angle(np.exp(1j * (b[:, 2] + self.yaw)))
+        return np.stack([b[:, 0] + c * self.x - s * self.y, b[:, 1] + s * self.x + c * self.y, yaw], axis=1)
+
+    def as_dict(self) -> dict:
+        return {"base": self.base, "frame": self.frame, "x": round(self.x, 4), "y": round(self.y, 4),
+                "yaw_deg": round(float(np.degrees(self.yaw)), 3), "mirrored": self.mirrored}
+
+
+class TfTree:
+    """Every transform of a bag's tf topics, by child frame (tf gives each frame one parent)."""
+
+    def __init__(self):
+        self._parent: dict[str, str] = {}
+        self._samples: dict[str, list[tuple[float, np.ndarray, np.ndarray]]] = {}
+        self._latched: set[str] = set()           # children published on a tf_static topic
+        self._static: dict[str, bool] = {}        # is_static, once the tree is read
+
+    def add(self, transform, stamp: float, static: bool) -> None:
+        """One `geometry_msgs/TransformStamped`; a child claimed by a second parent is ignored."""
+        child, parent = frame_name(transform.child_frame_id), frame_name(transform.header.frame_id)
+        if not child or not parent or self._parent.setdefault(child, parent) != parent:
+            return
+        v = transform.transform
+        t = np.array([v.translation.x, v.translation.y, v.translation.z], np.float64)
+        self._samples.setdefault(child, []).append((stamp, rotation(v.rotation), t))
+        if static:
+            self._latched.add(child)
+        self._static.pop(child, None)
+
+    def parent(self, child: str) -> str | None:
+        return self._parent.get(frame_name(child))
+
+    def is_static(self, child: str) -> bool:
+        """Published on tf_static, or on tf with the same value every time."""
+        if child not in self._static:
+            samples = self._samples.get(child, [])
+            first = samples[0] if samples else None
+            self._static[child] = child in self._latched or (first is not None and all(
+                np.allclose(R, first[1], atol=1e-9) and np.allclose(t, first[2], atol=1e-9) for _, R, t in samples[1:]))
+        return self._static[child]
+
+    def mount(self, base: str, frame: str) -> Mount | None:
+        """The laser `frame`'s mount on `base`, composed up the tree through static transforms;
+        None when the chain is not in the bag or moves (a pan unit, say)."""
+        base, cur = frame_name(base), frame_name(frame)
+        R, t = np.eye(3), np.zeros(3)
+        for _ in range(MAX_CHAIN):
+            if cur == base:
+                return Mount(base, frame_name(frame), float(t[0]), float(t[1]), planar_yaw(R), bool(R[2, 2] < 0))
+            parent = self._parent.get(cur)
+            if parent is None or not self.is_static(cur):
+                return None
+            _, Re, te = self._samples[cur][-1]
+            R, t = Re @ R, Re @ t + te
+            cur = parent
+        return None
+
+    def ancestors(self, frame: str) -> list[str]:
+        """The frame's parents, nearest first, as far as the tree goes."""
+        out, cur = [], frame_name(frame)
+        while (cur := self._parent.get(cur)) is not None and len(out) < MAX_CHAIN and cur not in out:
+            out.append(cur)
+        return out
+
+    def odometry_edge(self, laser_frames: list[str]) -> tuple[str, str] | None:
+        """(odometry frame, base frame) of the moving transform the odometry is read from:
+        a parent whose name holds "odom" (`odom`, `odom_combined`, `robot/odom`), over a
+        child that a laser hangs from, else over `base_footprint`/`base_link`."""
+        moving = [(p, c) for c, p in self._parent.items()
+                  if "odom" in p.rsplit("/", 1)[-1] and not self.is_static(c) and len(self._samples[c]) >= 2]
+        above = {a for f in laser_frames for a in [frame_name(f), *self.ancestors(f)]}
+        for pick in ([e for e in moving if e[1] in above],
+                     [e for e in moving if e[1].rsplit("/", 1)[-1] in BASE_FRAMES]):
+            if pick:
+                return pick[0]
+        return None
+
+    def series(self, child: str) -> np.ndarray:
+        """(K, 4) t, x, y, yaw of `child` in its parent frame, in the order published."""
+        return np.array([(s, t[0], t[1], planar_yaw(R)) for s, R, t in self._samples.get(frame_name(child), [])],
+                        np.float64).reshape(-1, 4)

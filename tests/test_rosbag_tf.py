@@ -1,0 +1,167 @@
+"""A bag's lasers are placed on the vehicle by its tf tree: `Scan.odom` is the laser's pose
+in the odometry frame, so a static object stays put in that frame while the vehicle
+drives and turns, for a laser off the base's centre, one facing backwards, one mounted
+upside down, and a tf tree of several links."""
+import logging
+
+import numpy as np
+import pytest
+from bagmaker import write_bag
+
+from pallet_bench.sources import open_dataset
+
+pytest.importorskip("rosbags")
+
+TARGET = np.array([3.0, 1.0])         # a static object in the odometry frame
+Q_ID = (0.0, 0.0, 0.0, 1.0)
+
+
+def q_yaw(yaw):
+    return (0.0, 0.0, float(np.sin(yaw / 2)), float(np.cos(yaw / 2)))
+
+
+def compose(a, b):
+    """Planar pose a (x, y, yaw) followed by b, in a's frame."""
+    c, s = np.cos(a[2]), np.sin(a[2])
+    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], np.angle(np.exp(1j * (a[2] + b[2])))])
+
+
+def base_path(n=12):
+    """Drives 0.6 m while turning 135 deg: a mount error shows as metres of drift."""
+    return [np.array([0.05 * i, 0.02 * i, np.radians(-45 + 12.0 * i)]) for i in range(n)]
+
+
+def scan_rows(laser_poses, mirrored=False, t0=100.0):
+    """Three beams around the target's bearing in each laser frame (a mirrored laser
+    counts its angles clockwise)."""
+    rows = []
+    for i, p in enumerate(laser_poses):
+        d = TARGET - p[:2]
+        bearing = np.arctan2(d[1], d[0]) - p[2]
+        if mirrored:
+            bearing = -bearing
+        r = float(np.hypot(*d))
+        rows.append((int((t0 + 0.1 * i) * 1e9), t0 + 0.1 * i, [r, r, r], float(bearing) - 0.001, 0.001))
+    return rows
+
+
+def odom_rows(poses, t0=100.0):
+    return [(int((t0 + 0.1 * i) * 1e9), t0 + 0.1 * i, *p) for i, p in enumerate(poses)]
+
+
+def target_in_odom_frame(scan):
+    """The middle beam's return in the odometry frame through `Scan.odom`."""
+    a = scan.angles()[1]
+    return compose(scan.odom, [scan.ranges[1] * np.cos(a), scan.ranges[1] * np.sin(a), 0.0])[:2]
+
+
+def test_laser_ahead_of_the_base_from_tf_static(tmp_path):
+    mount = np.array([0.3, -0.1, 0.0])
+    bases = base_path()
+    lasers = [compose(b, mount) for b in bases]
+    bag = write_bag(tmp_path / "ahead.bag", scans=scan_rows(lasers), odom=odom_rows(bases),
+                    tf_static=[(10**9, 1.0, "base_link", "laser", (0.3, -0.1, 0.4), Q_ID)])
+    src = open_dataset(f"rosbag:{bag}")
+    (seq,) = list(src.sequences())
+    for s, want in zip(seq.scans, lasers):
+        assert s.odom == pytest.approx(want, abs=1e-9)
+        assert target_in_odom_frame(s) == pytest.approx(TARGET, abs=1e-4)
+    assert seq.meta["mount"] == {"base": "base_link", "frame": "laser", "x": 0.3, "y": -0.1, "yaw_deg": 0.0,
+                                 "mirrored": False}
+    assert src.extra_info()["rosbag"]["laser_mounts"]["/scan"]["x"] == 0.3
+    # the base's pose alone would put the target up to ~0.4 m off (the old behaviour)
+    off = [np.hypot(*(compose(b, [s.ranges[1] * np.cos(s.angles()[1]), s.ranges[1] * np.sin(s.angles()[1]), 0])[:2]
+                      - TARGET)) for b, s in zip(bases, seq.scans)]
+    assert max(off) > 0.25
+
+
+def test_front_and_rear_laser_on_a_tf_chain_with_odom_combined(tmp_path):
+    """odom_combined -> base_footprint moves (on /tf, no Odometry topic); base_footprint ->
+    base_link -> the lasers are fixed, the rear laser facing backwards; tf1-style, the
+    fixed links are repeated on /tf."""
+    front, rear = np.array([0.45, 0.0, 0.0]), np.array([-0.45, 0.05, np.pi])
+    bases = base_path()
+    t = [100.0 + 0.1 * i for i in range(len(bases))]
+    tf = [(int(ti * 1e9), ti, "odom_combined", "base_footprint", (b[0], b[1], 0.0), q_yaw(b[2]))
+          for ti, b in zip(t, bases)]
+    for ti in t:                          # tf1's static_transform_publisher repeats its values
+        tf += [(int(ti * 1e9), ti, "base_footprint", "base_link", (0.02, 0.0, 0.1), Q_ID),
+               (int(ti * 1e9), ti, "/base_link", "/front_laser", (0.43, 0.0, 0.2), Q_ID),
+               (int(ti * 1e9), ti, "base_link", "rear_laser", (-0.47, 0.05, 0.2), q_yaw(np.pi))]
+    f_rows = scan_rows([compose(b, front) for b in bases])
+    r_rows = scan_rows([compose(b, rear) for b in bases])
+    bag = write_bag(tmp_path / "fr.bag", scans=f_rows, tf=tf, topic="/front/scan", frame="front_laser")
+    bag2 = write_bag(tmp_path / "rear.bag", scans=r_rows, tf=tf, topic="/rear/scan", frame="rear_laser")
+    for b, mount in ((bag, front), (bag2, rear)):
+        src = open_dataset(f"rosbag:{b}")
+        (seq,) = list(src.sequences())
+        assert src.odometry_from == "/tf odom_combined -> base_footprint"
+        assert seq.meta["mount"]["base"] == "base_footprint"
+        for s, base in zip(seq.scans, bases):
+            assert s.odom == pytest.approx(compose(base, mount), abs=1e-9)
+            assert target_in_odom_frame(s) == pytest.approx(TARGET, abs=1e-4)
+
+
+def test_upside_down_laser_is_mirrored_back(tmp_path):
+    mount = np.array([0.2, 0.0, np.radians(30)])
+    bases = base_path(6)
+    lasers = [compose(b, mount) for b in bases]
+    roll_pi_then_yaw = (float(np.cos(mount[2] / 2)), float(np.sin(mount[2] / 2)), 0.0, 0.0)   # Rz(30) Rx(180)
+    bag = write_bag(tmp_path / "flip.bag", scans=scan_rows(lasers, mirrored=True), odom=odom_rows(bases),
+                    tf_static=[(10**9, 1.0, "base_link", "laser", (0.2, 0.0, 0.3), roll_pi_then_yaw)])
+    (seq,) = list(open_dataset(f"rosbag:{bag}").sequences())
+    assert seq.meta["mount"]["mirrored"] is True
+    assert seq.meta["mount"]["yaw_deg"] == pytest.approx(30.0, abs=1e-6)
+    for s, want in zip(seq.scans, lasers):
+        assert s.angle_increment > 0
+        assert s.odom == pytest.approx(want, abs=1e-9)
+        assert target_in_odom_frame(s) == pytest.approx(TARGET, abs=1e-4)
+
+
+def test_odometry_without_a_mount_is_the_base_pose_with_a_warning(tmp_path, caplog):
+    bases = base_path(4)
+    bag = write_bag(tmp_path / "nomount.bag", scans=scan_rows(bases), odom=odom_rows(bases))
+    with caplog.at_level(logging.WARNING):
+        (seq,) = list(open_dataset(f"rosbag:{bag}").sequences())
+    assert seq.meta["mount"] is None
+    assert np.stack([s.odom for s in seq.scans]) == pytest.approx(np.stack(bases), abs=1e-9)
+    assert "no static tf from the odometry's base base_link to the laser frame 'laser'" in caplog.text
+
+
+def test_a_moving_link_is_no_mount(tmp_path, caplog):
+    """A laser on a pan unit: its link changes, so it is not a mount (and not odometry)."""
+    bases = base_path(4)
+    tf = [(int((100.0 + 0.1 * i) * 1e9), 100.0 + 0.1 * i, "base_link", "laser", (0.3, 0.0, 0.2), q_yaw(0.1 * i))
+          for i in range(4)]
+    bag = write_bag(tmp_path / "pan.bag", scans=scan_rows(bases), odom=odom_rows(bases), tf=tf)
+    with caplog.at_level(logging.WARNING):
+        (seq,) = list(open_dataset(f"rosbag:{bag}").sequences())
+    assert seq.meta["mount"] is None and seq.has_odometry
+    assert "no static tf" in caplog.text
+
+
+def test_tf_odometry_needs_a_moving_odom_link(tmp_path):
+    """A bag whose only tf is the fixed mount has no odometry."""
+    bag = write_bag(tmp_path / "still.bag", scans=scan_rows(base_path(3)),
+                    tf_static=[(10**9, 1.0, "base_link", "laser", (0.3, 0.0, 0.2), Q_ID)])
+    (seq,) = list(open_dataset(f"rosbag:{bag}").sequences())
+    assert not seq.has_odometry
+    assert seq.meta["mount"]["x"] == 0.3        # still placed on its base
+
+
+@pytest.mark.parametrize("definitions", [True, False])
+def test_ros2_bag_folder_with_and_without_message_definitions(tmp_path, definitions):
+    """rosbag2 wrote no message definitions before Iron: such a bag is read with ROS 2's
+    types (its header has no `seq`, unlike ROS 1's), stamps, ranges and tf alike."""
+    mount = np.array([0.3, 0.0, 0.0])
+    bases = base_path(5)
+    lasers = [compose(b, mount) for b in bases]
+    bag = write_bag(tmp_path / "humble", scans=scan_rows(lasers), odom=odom_rows(bases), ros2=True,
+                    definitions=definitions,
+                    tf_static=[(10**9, 1.0, "base_link", "laser", (0.3, 0.0, 0.2), Q_ID)])
+    (seq,) = list(open_dataset(f"rosbag:{bag}").sequences())
+    assert seq.name == "humble/scan" and len(seq) == 5
+    assert seq.stamps == pytest.approx(100.0 + 0.1 * np.arange(5), abs=1e-6)
+    for s, want in zip(seq.scans, lasers):
+        assert s.beams == 3 and s.odom == pytest.approx(want, abs=1e-9)
+        assert target_in_odom_frame(s) == pytest.approx(TARGET, abs=1e-4)
