@@ -165,3 +165,18 @@ def test_ros2_bag_folder_with_and_without_message_definitions(tmp_path, definiti
     for s, want in zip(seq.scans, lasers):
         assert s.beams == 3 and s.odom == pytest.approx(want, abs=1e-9)
         assert target_in_odom_frame(s) == pytest.approx(TARGET, abs=1e-4)
+
+
+def test_odometry_that_starts_late_is_named_when_the_run_falls_back(tmp_path):
+    """Scans before the odometry's first message (beyond 0.2 s) have none: the run tracks
+    that bag in the sensor frame and says how many frames had odometry."""
+    from pallet_bench.evaluation.runner import Job, run_job
+
+    bases = base_path(30)
+    bag = write_bag(tmp_path / "late.bag", scans=scan_rows(bases), odom=odom_rows(bases)[10:])
+    events = []
+    r = run_job(Job(detector="lines", dataset=f"rosbag:{bag}", egomotion="odometry"),
+                on_event=lambda kind, data: events.append((kind, data)))
+    assert r["config"]["sensor_frame_sequences"] == ["late/scan"]
+    start = next(d for k, d in events if k == "start")
+    assert "late/scan, odometry in 22 of 30 frames" in start["egomotion_reason"]

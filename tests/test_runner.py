@@ -238,7 +238,7 @@ def test_odometry_asked_where_a_sequence_has_none_tracks_it_in_the_sensor_frame(
     assert r["config"]["egomotion"] == "odometry"
     assert r["config"]["sensor_frame_sequences"] == ["a_pallet", "b_clutter"]
     start = next(d for k, d in events if k == "start")
-    assert "2 of 2 sequence(s) have no odometry" in start["egomotion_reason"]
+    assert "2 of 2 sequence(s) lack odometry in some or all frames" in start["egomotion_reason"]
     assert r["tracking"]["confirmed_true"] == 1
 
 

@@ -218,10 +218,14 @@ def resolve_egomotion(name: str, sequences: list[ScanSequence]) -> tuple[str, st
     /odom among bags with it) tracks those in the sensor frame, says so and lists them in
     the results, rather than refusing the whole benchmark."""
     if name == "odometry":
-        lacking = [s.name for s in sequences if not s.has_odometry]
+        lacking = [s for s in sequences if not s.has_odometry]
         if lacking:
-            return name, (f"as asked; {len(lacking)} of {len(sequences)} sequence(s) have no odometry and are "
-                          f"tracked in the sensor frame (none), e.g. {lacking[0]}"), lacking
+            # name the frames: odometry that starts late or stops early is not "no odometry"
+            first = lacking[0]
+            have = sum(sc.odom is not None for sc in first.scans)
+            example = first.name if not have else f"{first.name}, odometry in {have} of {len(first)} frames"
+            return name, (f"as asked; {len(lacking)} of {len(sequences)} sequence(s) lack odometry in some or all "
+                          f"frames and are tracked in the sensor frame (none), e.g. {example}"), [s.name for s in lacking]
     if name != "auto":
         return name, "as asked", []
     if sequences and all(s.has_odometry for s in sequences):
