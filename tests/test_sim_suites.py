@@ -53,6 +53,22 @@ def test_same_seed_same_frames_other_seed_other_frames():
     assert a != frames_hash(load_suite("smoke").generate(1))
 
 
+def test_a_spec_seed_selects_another_instance_of_the_suite(tmp_path):
+    """`sim:SUITE#seed=N` is the suite generated from N whatever `--seed` says, so a
+    training list can hold other instances than the one a benchmark reports."""
+    from pallet_bench.evaluation.runner import Job, run_job
+
+    h = {s: frames_hash(list(open_dataset(s).sequences())) for s in ("sim:smoke", "sim:smoke#seed=1")}
+    assert h["sim:smoke#seed=1"] == frames_hash(list(open_dataset("sim:smoke", seed=1).sequences()))
+    assert h["sim:smoke#seed=1"] == frames_hash(list(open_dataset("sim:smoke#seed=1", seed=5).sequences()))
+    assert h["sim:smoke"] != h["sim:smoke#seed=1"]
+    r = run_job(Job(detector="lines", dataset="sim:smoke#seed=1"))
+    assert r["config"]["seed"] == 1 and r["frames_hash"] == h["sim:smoke#seed=1"]
+    for bad in ("sim:smoke#seed=-1", "sim:smoke#seed=x", "sim:smoke#train"):
+        with pytest.raises(DatasetError, match="a sim suite takes #seed=N"):
+            open_dataset(bad)
+
+
 def test_simulate_writes_identical_bytes_and_inspect_reads_them(cli, tmp_path):
     code, out, err = cli("simulate", "--suite", "smoke", "--seed", "3", "--out", tmp_path / "a")
     assert code == 0, err

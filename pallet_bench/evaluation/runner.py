@@ -233,6 +233,13 @@ def resolve_egomotion(name: str, sequences: list[ScanSequence]) -> tuple[str, st
     return "none", "not every sequence has odometry", []
 
 
+def _data_seed(job: Job) -> int:
+    """The seed the job's frames came from (a `sim:SUITE#seed=N` spec names its own)."""
+    from ..sources import dataset_seed
+
+    return dataset_seed(job.dataset, job.seed)
+
+
 _LOADED: dict[tuple, tuple[list[ScanSequence], str]] = {}
 _KEEP_LOADED = False   # True only inside `run_jobs`: files may change between two runs
 
@@ -548,7 +555,8 @@ def build_results(job: Job, spec: DetectorSpec, detector, threshold: float, trac
         "config": {"detector": config_to_dict(getattr(detector, "config", None)),
                    "detector_kind": spec.kind, "score_threshold": threshold,
                    "tracker": dataclasses.asdict(tracker_config), "egomotion": ego_name,
-                   "average_frames": job.average_frames, "seed": job.seed, "dataset": job.dataset,
+                   "average_frames": job.average_frames, "seed": _data_seed(job),
+                   "dataset": job.dataset,
                    "match_radius_m": job.match_radius, "no_pallet": job.no_pallet},
         "versions": dict(versions(), detector=spec.version, distribution=spec.distribution),
         "command": job.command,

@@ -37,4 +37,15 @@ def open_dataset(spec: str, *, seed: int = 0, **options) -> Source:
     return cls(spec=spec, arg=arg, seed=seed, **options)
 
 
-__all__ = ["SOURCES", "Source", "open_dataset", "split_spec", "summarize"]
+def dataset_seed(spec: str, seed: int = 0) -> int:
+    """The seed a dataset is generated from: a `sim:SUITE#seed=N` spec's N, else `seed`."""
+    kind, arg = split_spec(spec)
+    if kind != "sim":
+        return seed
+    from .sim import parse_sim_arg
+
+    spec_seed = parse_sim_arg(arg)[1]
+    return seed if spec_seed is None else spec_seed
+
+
+__all__ = ["SOURCES", "Source", "dataset_seed", "open_dataset", "split_spec", "summarize"]

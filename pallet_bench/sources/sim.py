@@ -1,12 +1,28 @@
-"""`sim:SUITE`: a simulated suite (built-in name or a suite .toml path), generated in
-memory from `--seed` (pallet_bench.sim, docs/simulator.md)."""
+"""`sim:SUITE[#seed=N]`: a simulated suite (built-in name or a suite .toml path),
+generated in memory from `--seed`, or from N where the spec names it (pallet_bench.sim,
+docs/simulator.md). The spec's seed lets one list hold other instances of a suite than
+the one a benchmark reports, e.g. training on `sim:standard#seed=1` while `run` scores
+`sim:standard` (seed 0)."""
 from __future__ import annotations
 
+import re
 import time
 from typing import Iterator
 
+from ..errors import DatasetError
 from ..scan import ScanSequence
 from .base import Source
+
+
+def parse_sim_arg(arg: str) -> tuple[str, int | None]:
+    """(suite name or path, the seed of a `#seed=N` selector or None)."""
+    suite, sep, selector = arg.partition("#")
+    if not sep:
+        return arg, None
+    m = re.fullmatch(r"seed=(\d+)", selector.strip())
+    if not m:
+        raise DatasetError(f"sim:{arg}: unknown selector '#{selector}'; a sim suite takes #seed=N (N >= 0)")
+    return suite, int(m.group(1))
 
 
 class SimSource(Source):
@@ -15,8 +31,9 @@ class SimSource(Source):
     def __init__(self, spec: str, arg: str, seed: int = 0, **options):
         from ..sim.suites import load_suite
 
-        super().__init__(spec, arg, seed)
-        self.suite = load_suite(arg)
+        suite, spec_seed = parse_sim_arg(arg)
+        super().__init__(spec, arg, seed if spec_seed is None else spec_seed)
+        self.suite = load_suite(suite)
         self._generation_s = 0.0
         self._frames = 0
         self._cache: list[ScanSequence] | None = None
