@@ -191,3 +191,24 @@ def test_summarize_clusters_matches_a_loop_over_clusters():
             assert np.array_equal(cl.first[k], pts[0]) and np.array_equal(cl.last[k], pts[-1])
             assert np.array_equal(cl.nearest[k], pts[int(np.argmin(r))])
             assert np.allclose(cl.centroid[k], pts.mean(axis=0), atol=1e-12)
+
+
+@pytest.mark.parametrize("margin", [0.008, 0.0005, 0.0])
+def test_region_lookup_is_searchsorted(margin):
+    """`_features`' table lookup of the face regions gives np.searchsorted's codes for every
+    t: on the edges and one ulp either side, far out, NaN and +-inf (a margin of 0 makes
+    equal edges: then it is np.searchsorted itself)."""
+    from pallet_bench.segments import face_regions
+    from pallet_bench_lines.detector import _RegionLookup
+
+    edges, codes = face_regions(FACE_800.block_intervals(), margin, 0.05)
+    lookup = _RegionLookup(edges, 4 * codes)
+    assert (lookup.table is None) == (margin == 0.0)
+    rng = np.random.default_rng(0)
+    t = np.concatenate([edges, np.nextafter(edges, -np.inf), np.nextafter(edges, np.inf),
+                        rng.uniform(-0.6, 0.6, 20000), rng.normal(0, 30, 2000), [0.0, -0.0, 1e6, -1e6]])
+    want = 4 * codes[edges.searchsorted(t)]
+    with np.errstate(all="ignore"):
+        assert np.array_equal(lookup(t.reshape(2, -1)).ravel(), want)      # (2D, as the beams come)
+        odd = np.array([np.nan, np.inf, -np.inf])       # codes[0] == codes[-1]: no region either way
+        assert np.array_equal(lookup(odd), 4 * codes[edges.searchsorted(odd)])

@@ -170,29 +170,30 @@ class LinesDetector:
         `prune`: leave `widths` and `ahead` at 0 where the face scores below MIN_SCORE
         without them (they only add to its residual), for `_detect`, which drops those."""
         cfg = self.config
-        none = np.zeros((0, 2))
         c, d = self._proposals(beams, model)
         if len(c) == 0:
-            return none, none, np.zeros((0, len(FEATURES))), np.zeros(0, bool)
+            return _no_candidates()
         res = self._check(beams, model, c, d)
         order = res.argsort(kind="stable")
         order = order[res[order] < cfg.score_offset + cfg.refine_margin]
         # proposals of one face converge under refinement: refine only the best of them,
-        # at least 10 cm apart
-        co = c[order]
-        x, y = co[:, 0].tolist(), co[:, 1].tolist()      # a few dozen: Python floats beat numpy calls
+        # at least 10 cm apart (a few dozen: Python floats beat numpy calls)
         picked: list[int] = []
-        for k in range(len(order)):
+        px: list[float] = []            # the picked ones' x and y
+        py: list[float] = []
+        for k, (x, y) in enumerate(c[order].tolist()):
             if len(picked) == cfg.max_refine:
                 break
-            for j in picked:
-                if (x[k] - x[j]) * (x[k] - x[j]) + (y[k] - y[j]) * (y[k] - y[j]) < 0.01:
+            for xj, yj in zip(px, py):
+                ex, ey = x - xj, y - yj
+                if ex * ex + ey * ey < 0.01:
                     break
             else:
-                picked.append(k)
+                picked.append(k), px.append(x), py.append(y)
         if not picked:
-            return none, none, np.zeros((0, len(FEATURES))), np.zeros(0, bool)
-        c, d = co[picked], d[order[picked]]
+            return _no_candidates()
+        sel = order[picked]
+        c, d = c[sel], d[sel]
         for _ in range(cfg.refine_iterations):
             c2, d2, valid = self._refine(beams, model, c, d)
             c, d = np.where(valid[:, None], c2, c), np.where(valid[:, None], d2, d)
@@ -255,16 +256,18 @@ class LinesDetector:
         state -= (dr <= -cfg.line_tol).view(np.int8)
         state += 2
         state *= (~on).view(np.int8)
-        edges, codes4, nreg = _regions(model, cfg.edge_margin)
+        lookup, nreg = _regions(model, cfg.edge_margin)
         cells = nreg * 4
         # the cell: region * 4 (the cell of state 0), 0 (not judged) for grazing rays and
-        # impossible faces (a NaN ray, of a NaN face, is region 0 either way: its NaN t sorts
-        # past every edge)
-        key = codes4[edges.searchsorted(t)]
-        key *= (denom <= -0.1) & possible[:, None]
+        # impossible faces (a NaN ray, of a NaN face, is region 0 either way; a judged ray,
+        # denom <= -0.1, meets the line within 10 |cn| of the sensor: its t is metres)
+        key = lookup(t)
+        key *= denom <= -0.1
+        if not np.logical_and.reduce(possible):     # (rare: spares a (P, S) pass when all are)
+            key *= possible[:, None]
         # + the state, + each face's first cell (in place: see segments.face_beams)
         key += state
-        key += (np.arange(P) * cells)[:, None]
+        key += _first_cells(P, cells)
         key = key.ravel()
         # every count below is a sum of (region, state) cells: one product with a 0/1 matrix
         sums, blocks_on = _table_sums(model)
@@ -277,22 +280,25 @@ class LinesDetector:
                             minlength=P * cells).reshape(P, cells) @ blocks_on
         B = len(model.blocks)
         on_j, vis_j, behind_j = S[:B], S[B:2 * B], S[2 * B:3 * B]             # (B, P)
-        judged, no, open_behind, open_body, front, beyond_on, beyond_all, on_blk, vis_blk = S[3 * B:]
+        no, on_blk = S[3 * B + 1], S[3 * B + 7]       # opening beams judged, block beams on the line
         # (ufunc reductions here and below, not the ndarray methods: their Python layer costs
         # more than these small sums)
-        # a block hidden behind something (beams stopping in front) is unknown, not missing
-        nseen = np.add.reduce((vis_j > 0) & (on_j >= np.maximum(1, 0.5 * vis_j)), axis=0)
+        # a block hidden behind something (beams stopping in front) is unknown, not missing;
+        # seen: most of its visible beams on the line, at least one (so vis_j > 0: it counts them)
+        nseen = np.add.reduce(on_j >= np.maximum(1, 0.5 * vis_j), axis=0)
         # seen nearly edge-on, rows of blocks of other things mimic a face (and PDT's labels
         # stop at ~70 deg): a view angle above view_soft_deg costs, above max_view_deg rules out
         view = np.degrees(np.arccos(np.minimum(-cn / np.hypot(c[:, 0], c[:, 1]), 1.0)))
         # the shares, one division for all (numerator and denominator rows of S): block beams
         # on the line, opening beams behind, beams in front, beyond the ends on the line, and
         # opening beams within the pallet's depth
-        R = S[_RATIO_NUM + 3 * B] / np.maximum(S[_RATIO_DEN + 3 * B], _RATIO_FLOOR)
+        num, den = _ratio_rows(B)
+        R = S[num] / np.maximum(S[den], _RATIO_FLOOR)
         # features as rows (F, P), contiguous, then one copy as (P, F) rows
         feats = np.zeros((len(FEATURES), P))   # `widths`, `ahead`: filled in by `_candidates`
-        feats[:2] = 1.0 - R[:2]                                # block, open
-        feats[_RATIO_ROWS] = R[2:]                             # front, beyond, inner (below)
+        # block, open = 1 - R[:2], front, beyond, inner = R[2:] (below), in one pass: -1 * R + 1
+        # is 1 - R and 1 * R + 0 is R, number for number (shares of counts are never -0)
+        feats[_RATIO_ROWS] = _RATIO_SIGN * R + _RATIO_BASE
         feats[3] = np.sqrt(perp2 / on_blk) / 0.01              # rms, per cm
         feats[4] = B - nseen                                   # missing
         # the face ends at its outer blocks: a surface continuing on the line beyond them
@@ -436,13 +442,37 @@ WIDTHS = FEATURES.index("widths")
 # `_features`' shares: rows of its sums S (after the 3B per-block rows: judged 0, no 1,
 # open_behind 2, open_body 3, front 4, beyond_on 5, beyond_all 6, on_blk 7, vis_blk 8) divided
 # by rows (the last two denominators at least 1, the others as they are: >= 0 counts, so a
-# floor of 0 leaves them alone), and the feature rows of the last three
+# floor of 0 leaves them alone), the feature rows they make, and how (SIGN * share + BASE)
 _RATIO_NUM = np.array([7, 2, 4, 5, 3])
 _RATIO_DEN = np.array([8, 1, 0, 6, 1])
 _RATIO_FLOOR = np.array([[0.0], [0.0], [0.0], [1.0], [1.0]])
-_RATIO_ROWS = [FEATURES.index("front"), FEATURES.index("beyond"), FEATURES.index("inner")]
+_RATIO_ROWS = [FEATURES.index(f) for f in ("block", "open", "front", "beyond", "inner")]
+_RATIO_SIGN = np.array([[-1.0], [-1.0], [1.0], [1.0], [1.0]])   # block, open: 1 - the share
+_RATIO_BASE = np.array([[1.0], [1.0], [0.0], [0.0], [0.0]])
 AHEAD = FEATURES.index("ahead")
 SIN_10_DEG = float(np.sin(np.radians(10)))   # faces within 10 deg count as parallel
+
+
+@functools.lru_cache(maxsize=8)
+def _ratio_rows(B: int) -> tuple[np.ndarray, np.ndarray]:
+    """`_RATIO_NUM`, `_RATIO_DEN` as rows of the sums of a B-block model (read-only)."""
+    num, den = _RATIO_NUM + 3 * B, _RATIO_DEN + 3 * B
+    num.flags.writeable = den.flags.writeable = False
+    return num, den
+
+
+@functools.lru_cache(maxsize=64)
+def _first_cells(P: int, cells: int) -> np.ndarray:
+    """(P, 1) the first cell of each of P faces in `_features`' flat table (read-only)."""
+    out = (np.arange(P) * cells)[:, None]
+    out.flags.writeable = False
+    return out
+
+
+def _no_candidates():
+    """`_candidates`' answer when there is no face hypothesis."""
+    none = np.zeros((0, 2))
+    return none, none, np.zeros((0, len(FEATURES))), np.zeros(0, bool)
 
 
 def block_widths(t: np.ndarray, on: np.ndarray, behind: np.ndarray, intervals: np.ndarray,
@@ -575,10 +605,58 @@ def _intervals(model: FaceModel) -> np.ndarray:
 
 @_per_model
 def _regions(model: FaceModel, margin: float):
-    """`segments.face_regions` of a face model (edges, codes * 4: the first cell of each
-    region in `_features`' table) and the number of region codes, cached per model and margin."""
+    """`_features`' region lookup of a face model, cached per model and margin: a function
+    of positions t along the face giving `codes * 4` (the first cell of each region in its
+    table) of `segments.face_regions`, and the number of region codes."""
     edges, codes = face_regions(_intervals(model), margin, OUTSIDE_BAND)
-    return edges, 4 * codes, len(model.blocks) + 3
+    return _RegionLookup(edges, 4 * codes), len(model.blocks) + 3
+
+
+class _RegionLookup:
+    """`codes[np.searchsorted(edges, t)]` for sorted `edges` whose first and last codes are
+    equal, by table: np.searchsorted's binary search costs ~10 ns a number (its branches
+    mispredict), more than the eight passes below.
+
+    The bins are h = half the smallest gap between edges wide: t * (1 / h) + off, truncated,
+    is t's bin b (off puts the first edge two bins in). Rounding moves t * (1 / h) by under
+    a few ulps, far less than 0.25 bin for |t| < 1e12 h, so an edge more than 0.25 bin below
+    bin b is below every t that lands in b, one more than 0.25 bin above it above them: the
+    count of edges below t is the count below b's window (b - 0.25, b + 1.25) plus one if t
+    is above the edge inside that window (at most one edge fits in 1.5 bins; none: +inf).
+    Bins before the first and past the last hold no edge; np.take clips indices into them;
+    a NaN t (its index undefined) lands in one of the two, whose codes are equal, as for
+    np.searchsorted, which puts NaN past every edge."""
+
+    def __init__(self, edges: np.ndarray, codes: np.ndarray):
+        self.edges, self.codes = edges, codes
+        gaps = np.diff(edges)
+        self.table = None
+        if len(edges) < 2 or gaps.min() <= 0 or codes[0] != codes[-1]:
+            return                                          # np.searchsorted as it is
+        h = gaps.min() / 2
+        self.inv, self.off = 1.0 / h, -(edges[0] - 2 * h) / h
+        pos = edges * self.inv + self.off                   # each edge's place in bins
+        n = int(np.ceil(pos[-1])) + 3
+        if n > 1 << 16:                                     # (edges far apart next to near ones)
+            return
+        b = np.arange(n)
+        below = np.add.reduce(pos[None, :] < b[:, None] - 0.25, axis=1)
+        inside = (pos[None, :] >= b[:, None] - 0.25) & (pos[None, :] <= b[:, None] + 1.25)
+        assert np.add.reduce(inside, axis=1).max() <= 1
+        self.edge = np.where(inside.any(axis=1), edges[inside.argmax(axis=1)], np.inf)
+        # codes of bin b at 2b (t below its edge) and 2b + 1 (above it)
+        self.table = codes[np.minimum(np.stack([below, below + 1], axis=1), len(codes) - 1)].ravel()
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        if self.table is None:
+            return self.codes[self.edges.searchsorted(t)]
+        m = t * self.inv
+        m += self.off
+        b = m.astype(np.intp)
+        above = self.edge.take(b, mode="clip") < t
+        b += b                  # (a NaN's index, doubled, may wrap: it is clipped all the same)
+        b += above
+        return self.table.take(b, mode="clip")
 
 
 @functools.lru_cache(maxsize=8)
