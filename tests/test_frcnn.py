@@ -100,6 +100,25 @@ def _few_steps(seed: int, steps: int = 3):
     return region, losses
 
 
+def test_paper_region_network_sees_a_32_by_32_input():
+    """The paper's "32 x 32 region network input": the 250 px bitmap (padded to 256) is
+    reduced to 32 x 32 cells before its two 3 x 3 conv layers, so the feature map is 32 x 32
+    at stride 8 and each anchor is scored from 7 x 7 cells (~1.6 m), a whole face. Weights
+    of the older full-size reading ("paper" backbone) still rebuild as they were trained."""
+    from pallet_bench_frcnn.backbone import build_backbone
+
+    assert ARCHS["paper"].backbone == "paper32"
+    x = torch.zeros(1, 1, 256, 256)
+    x[0, 0, 100, 37] = 1.0                              # one occupied pixel -> its cell (12, 4)
+    with torch.inference_mode():
+        cells = build_backbone("paper32")[0](x)
+        assert cells.shape == (1, 1, 32, 32) and cells[0, 0, 12, 4] == 1 and cells.sum() == 1
+        assert build_backbone("paper32")(x).shape == (1, 40, 32, 32)
+        assert build_backbone("paper")(x).shape == (1, 40, 256, 256)
+    a, b = build_backbone("paper32").state_dict(), build_backbone("paper").state_dict()
+    assert [v.shape for v in a.values()] == [v.shape for v in b.values()]
+
+
 def test_same_seed_same_weights_and_training_lowers_the_loss():
     torch.set_num_threads(1)
     a, losses = _few_steps(3, steps=5)
@@ -170,13 +189,15 @@ def test_specs_split_on_commas_that_start_a_spec():
     assert split_specs("sim:standard") == ["sim:standard"]
 
 
-@pytest.mark.skipif(not wfile.shipped_path("fast").is_file(), reason="shipped fast weights not built yet")
-def test_shipped_weights_find_a_pallet_at_a_known_pose():
+@pytest.mark.parametrize("config", ["fast", "paper"])
+def test_shipped_weights_find_a_pallet_at_a_known_pose(config):
     from pallet_bench.plugins import registry
 
+    if not wfile.shipped_path(config).is_file():
+        pytest.skip(f"shipped {config} weights not built yet")
     spec = registry().get("frcnn")
-    det = spec.make({})
-    assert len(det.weights_sha256) == 64
+    det = spec.make({"config": config})
+    assert len(det.weights_sha256) == 64 and det.arch.name == config
     for face in [(1.6, 0.25, np.pi - 0.15), (2.2, -0.4, -np.pi + 0.35)]:
         dets = [d for d in det.detect(pallet_scan(face)) if d.score >= spec.default_threshold]
         assert dets, face

@@ -51,7 +51,7 @@ class Arch:
 
     name: str
     grid: tuple                     # Grid fields (height, width, r0, rx, c0, cy)
-    backbone: str                   # "paper" | "tiny"
+    backbone: str                   # "paper32" | "paper" (full-size input, older weights) | "tiny"
     classifier: str                 # "paper" | "tiny"
     roi_size: int                   # RoIAlign output of the region network
     box_fc: int                     # the region network's FC layer
@@ -92,7 +92,7 @@ def _grid_fields(g: Grid) -> tuple:
 FAST_GRID = Grid.square(128, x_range=(0.0, 6.0), y_half=3.0)
 
 ARCHS = {
-    "paper": Arch("paper", _grid_fields(PDT_GRID), backbone="paper", classifier="paper", roi_size=7,
+    "paper": Arch("paper", _grid_fields(PDT_GRID), backbone="paper32", classifier="paper", roi_size=7,
                   box_fc=64, rpn_pre_nms_test=300, rpn_post_nms_test=50, rpn_pre_nms_train=600,
                   rpn_post_nms_train=100),
     "fast": Arch("fast", _grid_fields(FAST_GRID), backbone="tiny", classifier="tiny", roi_size=5,
