@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.optimize import linear_sum_assignment
 
 from pallet_bench import Detection
@@ -268,3 +269,130 @@ def test_history_of_a_track_born_in_a_predicted_frame():
     born = tracks[-1]
     assert born.history == [(0.5, 5.0, 3.0, None)]
     assert [h[0] for h in tracks[0].history] == [0.0, 0.25, 0.5]
+
+
+def test_doubles_convert_and_fail_like_fromiter():
+    """struct packs what has a float value; everything else goes through np.fromiter:
+    the same values bit for bit, the same errors."""
+    from decimal import Decimal
+    from fractions import Fraction
+
+    from pallet_bench.tracking.tracker import _doubles
+
+    class Floaty:
+        def __float__(self):
+            return 0.1
+
+    class Indexy:
+        def __index__(self):
+            return 7
+
+    values = [0.3, -0.0, float("nan"), float("inf"), 2 ** 53 + 1, 2 ** 64 + 1, -10 ** 300, True, np.True_,
+              np.float32(0.1), np.float16(0.1), np.longdouble("0.1"), np.int8(-3), np.uint64(2 ** 64 - 1),
+              np.array(np.float32(0.3)), Fraction(1, 3), Decimal("0.1"), Decimal("NaN"), Floaty(), Indexy(),
+              None, "1.5", b"2.5"]
+    for v in values:
+        for row in ([v], [1.0, v, 2.0]):
+            got, want = _doubles(row), np.fromiter(row, float, len(row))
+            assert got.tobytes() == want.tobytes(), v
+            assert got.flags.writeable   # _measurements zeroes NaN yaws in place
+    for bad in (np.array([1.5]), [1.0], 1 + 0j, 10 ** 400, object()):
+        with pytest.raises(Exception) as got:
+            _doubles([1.0, bad])
+        with pytest.raises(Exception) as want:
+            np.fromiter([1.0, bad], float, 2)
+        assert got.type is want.type, bad
+
+
+def test_measurements_with_nan_yaw_floats():
+    """A NaN yaw given as a float (no None: the struct path) is a detection without yaw."""
+    tr = Tracker(TrackerConfig())
+    z, has_yaw, score, all_yaw = tr._measurements([Detection(0.9, 1.0, 2.0, float("nan")), Detection(0.8, 3.0, 4.0, 0.5)])
+    assert has_yaw.tolist() == [False, True] and not all_yaw
+    np.testing.assert_array_equal(z, [[1.0, 3.0], [2.0, 4.0], [0.0, 0.5]])
+
+
+def test_spread_apart_is_the_sorted_gap_formula():
+    """The Python loop against the NumPy formula it replaced: the same answer without NaN,
+    False (NMS decides) with one."""
+    def numpy_formula(v, radius):
+        u = np.sort(v)
+        return not np.count_nonzero(u[1:] - u[:-1] < radius)
+
+    rng = np.random.default_rng(12)
+    for trial in range(2000):
+        m = int(rng.integers(2, 25))
+        v = rng.uniform(-4, 4, m)
+        if trial % 3 == 0:
+            v = rng.permutation(np.arange(m) * 0.35 + rng.integers(-3, 3))   # gaps of exactly the radius
+        if trial % 5 == 0:
+            v = np.round(v, 1)   # ties and gaps near the radius
+        if trial % 7 == 0:
+            v[int(rng.integers(m))] = np.nan
+        if np.isnan(v).any():
+            assert not spread_apart(v, 0.35)
+        else:
+            assert spread_apart(v, 0.35) == numpy_formula(v, 0.35), v.tolist()
+
+
+def test_assign_one_to_one_check_is_the_min_max_set_test():
+    """The shortcut's set-and-subset test against the min / max / set test it replaced, on
+    flat index sets with one index per row, two in a row, or one outside."""
+    from pallet_bench.tracking.association import _grid
+
+    rng = np.random.default_rng(13)
+    for _ in range(3000):
+        n, m = (int(v) for v in rng.integers(1, 9, 2))
+        flat = np.sort(rng.choice(n * m, size=min(n, n * m), replace=False)) if rng.random() < 0.5 else \
+            np.arange(n) * m + rng.integers(0, m, n)
+        offsets, rows, _, columns = _grid(n, m)
+        cols = flat - offsets
+        cl = cols.tolist()
+        old = min(cl) >= 0 and max(cl) < m and len(set(cl)) == n
+        taken = set(cl)
+        assert (len(taken) == n and taken <= columns) == old
+        allowed = np.zeros(n * m, bool)
+        allowed[flat] = True
+        r, c = assign(np.ones((n, m)), allowed.reshape(n, m))
+        if old:
+            assert r.tolist() == list(range(n)) and c.tolist() == cl
+            assert (c is r) == (cl == list(range(n)))   # the in-order case: cols is rows
+    assert not rows.flags.writeable and not offsets.flags.writeable
+
+
+def test_detections_in_track_order_skip_the_reordering_exactly(monkeypatch):
+    """`assign` returns cols as rows itself when track k took detection k; the step then
+    uses z and the scores as they are: the same as taking them in that order."""
+    import pallet_bench.tracking.tracker as tracker_module
+
+    real_assign = tracker_module.assign
+    for pose in (None, np.array([0.5, -0.2, 0.1])):
+        for decision in ("paper", "sprt"):
+            frames = _steady_stream(60)
+            in_order = []
+            monkeypatch.setattr(tracker_module, "assign",
+                                lambda *a: (lambda rc: in_order.append(rc[1] is rc[0]) or rc)(real_assign(*a)))
+            fast = Tracker(TrackerConfig(decision=decision))
+            fast_runs = [(repr(fast.step(d, 0.25 * k, pose)), fast._s.tobytes()) for k, d in enumerate(frames)]
+            assert sum(in_order) == len(frames) - 1   # every frame after the first, in order
+            # the same stream with the columns always copied: never `cols is rows`
+            monkeypatch.setattr(tracker_module, "assign", lambda *a: tuple(np.array(v) for v in real_assign(*a)))
+            plain = Tracker(TrackerConfig(decision=decision))
+            plain_runs = [(repr(plain.step(d, 0.25 * k, pose)), plain._s.tobytes()) for k, d in enumerate(frames)]
+            monkeypatch.setattr(tracker_module, "assign", real_assign)
+            assert fast_runs == plain_runs
+            assert repr(fast.snapshots()) == repr(plain.snapshots())
+
+
+def test_sprt_clip_ufunc_is_maximum_then_minimum():
+    from pallet_bench.tracking.decision import _clip
+
+    rng = np.random.default_rng(14)
+    lo, hi = np.array(0.02), np.array(0.98)
+    x = np.concatenate([rng.uniform(-0.5, 1.5, 5000), [np.nan, np.inf, -np.inf, 0.0, -0.0, 0.02, 0.98,
+                                                      np.nextafter(0.02, 0), np.nextafter(0.98, 1)]])
+    assert _clip(x, lo, hi).tobytes() == np.minimum(np.maximum(x, lo), hi).tobytes()
+    rule = SPRTRule(0.01, 0.01, 0.9, 0.8, 0.02, 4.0, 2.0)
+    c = np.minimum(np.maximum(x, rule.clip), 1.0 - rule.clip)
+    ref = rule.hit_bias + rule.a1 * np.log(c) - rule.b1 * np.log1p(-c)
+    assert rule.read_llr(x).tobytes() == ref.tobytes()

@@ -69,41 +69,58 @@ def nms_rows(xy: np.ndarray, scores: np.ndarray, radius: float) -> np.ndarray | 
 def spread_apart(v: np.ndarray, radius: float) -> bool:
     """True when the values v (m,) (one coordinate of m points) are pairwise at least
     `radius` apart, so that no two of the points are closer than `radius` and `nms_rows`
-    would keep them all: the usual frame's check in three small calls instead of its m x m
-    distances. Exact, not a heuristic: a sorted gap >= radius makes every difference in that
-    coordinate >= radius (rounding is monotone), hence its square and the squared distance
-    >= radius^2. False (run `nms_rows`) when some gap is smaller."""
+    would keep them all: the usual frame's check without its m x m distances. Exact, not a
+    heuristic: a sorted gap >= radius makes every difference in that coordinate >= radius
+    (rounding is monotone), hence its square and the squared distance >= radius^2. False
+    (run `nms_rows`) when some gap is smaller, or is NaN (a NaN value, which also leaves the
+    sort's order undefined, always has a NaN gap).
+
+    In Python floats: at ~20 values a sort and a loop cost less than half the five NumPy
+    calls of the same test (the same doubles, the same IEEE subtraction)."""
     if radius <= 0:
         return False
-    u = v.copy()
-    u.sort()   # in place: np.sort's wrapper costs as much as the sort
-    return not count_nonzero(u[1:] - u[:-1] < radius)
+    u = v.tolist()
+    u.sort()
+    prev = u[0]
+    for x in u[1:]:
+        if not x - prev >= radius:
+            return False
+        prev = x
+    return True
 
 
 @lru_cache(maxsize=64)
-def _row_offsets(n: int, m: int) -> np.ndarray:
-    """k * m for k < n, the flat index of row k's start in an (n, m) array (read-only:
-    cached)."""
-    a = np.arange(0, n * m, m)
-    a.setflags(write=False)
-    return a
+def _grid(n: int, m: int) -> tuple[np.ndarray, np.ndarray, list, frozenset]:
+    """Of an (n, m) gate: k * m for k < n, the flat index of row k's start; arange(n), the
+    rows `assign` returns for a one-to-one gate, as an array and a list; and the set of
+    column indices 0..m-1. The arrays are read-only (cached)."""
+    offsets, rows = np.arange(0, n * m, m), np.arange(n)
+    offsets.setflags(write=False)
+    rows.setflags(write=False)
+    return offsets, rows, rows.tolist(), frozenset(range(m))
 
 
 def assign(cost: np.ndarray, allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Minimum-cost one-to-one assignment of rows (tracks) to columns (detections)
-    among the `allowed` pairs (the gate). Returns matched (rows, cols), rows ascending."""
+    among the `allowed` pairs (the gate). Returns matched (rows, cols), rows ascending
+    (rows may be a read-only array; cols is rows itself when row k takes column k for
+    every row, so that a caller can skip reordering the columns)."""
     if cost.size == 0:
         return np.zeros(0, np.intp), np.zeros(0, np.intp)
     n, m = allowed.shape
     # the usual frame: one allowed pair per row and per column. The flat indices (a 1-D
     # nonzero: a third of the cost of the 2-D one) give it away: with n of them, sorted,
-    # the k-th lies in row k exactly when its offset from k * m is in [0, m)
+    # the k-th lies in row k exactly when its offset from k * m is a column index, and no
+    # column is taken twice when the n offsets are distinct (one set and a subset test:
+    # half the cost of min, max and a set)
     flat = allowed.reshape(-1).nonzero()[0]
     if flat.size == n:
-        cols = flat - _row_offsets(n, m)
+        offsets, rows, rows_list, columns = _grid(n, m)
+        cols = flat - offsets
         cl = cols.tolist()
-        if min(cl) >= 0 and max(cl) < m and len(set(cl)) == n:
-            return np.arange(n), cols
+        taken = set(cl)
+        if len(taken) == n and taken <= columns:
+            return (rows, rows) if cl == rows_list else (rows, cols)
     rows, cols = allowed.nonzero()
     rl, cl = rows.tolist(), cols.tolist()
     if len(set(rl)) == len(rl) and len(set(cl)) == len(cl):

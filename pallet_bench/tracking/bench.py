@@ -18,7 +18,7 @@ import timeit
 import numpy as np
 
 from ..detection import Detection
-from .tracker import Tracker, TrackerConfig
+from .tracker import Tracker
 
 
 def run(tracks: int = 20, frames: int = 2000, rate_hz: float = 4.0, ego: bool = False,

@@ -34,6 +34,13 @@ ACCEPT, PENDING, REJECT = 1, 0, -1
 # Constants of the per-frame arithmetic are kept as 0-d arrays: a ufunc takes one at about
 # half the overhead of a Python number (no scalar conversion), with the same values.
 _ONE_READ = np.array(1, np.int64)
+# and the ufuncs as globals (a numpy module attribute costs some 20 ns more at every use)
+_add, _subtract, _multiply, _remainder = np.add, np.subtract, np.multiply, np.remainder
+_log, _log1p, _negative = np.log, np.log1p, np.negative
+try:  # the clip ufunc np.clip wraps: minimum(maximum(x, lo), hi) in one call, half the cost of two
+    from numpy._core.umath import clip as _clip
+except ImportError:  # NumPy 1.x
+    from numpy.core.umath import clip as _clip
 
 
 class PaperRule:
@@ -61,10 +68,10 @@ class PaperRule:
             if self._row_starts.size != n:
                 self._row_starts = np.arange(n, dtype=np.int64) * self.window
             # flat put: cheaper than the 2-D fancy assignment, the same slots
-            slots = np.remainder(self.reads, self._window_0d)
-            np.add(slots, self._row_starts, slots)
+            slots = _remainder(self.reads, self._window_0d)
+            _add(slots, self._row_starts, slots)
             self.ring.put(slots, scores)
-            np.add(self.reads, _ONE_READ, self.reads)
+            _add(self.reads, _ONE_READ, self.reads)
             return
         self.ring[rows, self.reads[rows] % self.window] = scores
         self.reads[rows] += 1
@@ -104,16 +111,15 @@ class SPRTRule:
     def read_llr(self, scores: np.ndarray) -> np.ndarray:
         # hit_bias + a1 log(s) - b1 log1p(-s), in two buffers (the cost is per call)
         # (out given positionally where NumPy allows: the out= keyword costs a tenth of the call)
-        s = np.maximum(scores, self._lo)
-        np.minimum(s, self._hi, out=s)  # np.clip costs twice as much
-        out = np.log(s)
-        np.multiply(out, self._a1_0d, out)
-        np.add(out, self._bias_0d, out)
-        np.negative(s, s)
-        np.log1p(s, s)
+        s = _clip(scores, self._lo, self._hi)   # the same values as maximum, then minimum
+        out = _log(s)
+        _multiply(out, self._a1_0d, out)
+        _add(out, self._bias_0d, out)
+        _negative(s, s)
+        _log1p(s, s)
         if self.b1 != 1.0:  # x * 1.0 is x: the default shape b = 2 skips it
-            np.multiply(s, self._b1_0d, s)
-        np.subtract(out, s, out)
+            _multiply(s, self._b1_0d, s)
+        _subtract(out, s, out)
         return out
 
     def add(self, scores: np.ndarray) -> None:
@@ -122,8 +128,8 @@ class SPRTRule:
 
     def observe(self, rows: np.ndarray, scores: np.ndarray, missed: np.ndarray) -> None:
         if rows.size == self.llr.size:  # every track read (rows sorted: all of them)
-            np.add(self.llr, self.read_llr(scores), self.llr)
-            np.add(self.reads, _ONE_READ, self.reads)
+            _add(self.llr, self.read_llr(scores), self.llr)
+            _add(self.reads, _ONE_READ, self.reads)
             return
         self.llr[rows] += self.read_llr(scores)
         self.reads[rows] += 1

@@ -39,6 +39,13 @@ try:  # the C function np.count_nonzero(a) calls (axis None) without its Python 
     from numpy._core.multiarray import count_nonzero
 except ImportError:  # NumPy 1.x
     count_nonzero = np.count_nonzero
+# The per-frame NumPy functions as globals: an attribute of the numpy module is looked up the
+# slow way at every use (about 26 ns against 6 ns for a global; a tracker step makes ~80
+# NumPy calls)
+_add, _subtract, _multiply, _divide, _remainder = np.add, np.subtract, np.multiply, np.divide, np.remainder
+_cos, _sin = np.cos, np.sin
+# np.dot's C function without its __array_function__ dispatch (a Python call; about 0.2 us)
+_dot = getattr(np.dot, "_implementation", np.dot)
 
 
 def wrap(a):
@@ -49,9 +56,9 @@ def wrap(a):
 def wrap_in_place(a: np.ndarray) -> None:
     """`a[...] = wrap(a)`, the same three operations without temporaries (a per-call
     cost: the filter wraps three times per step)."""
-    np.add(a, PI_0D, a)   # out positional: cheaper than out= (no keyword parsing)
-    np.remainder(a, TWO_PI_0D, a)
-    np.subtract(a, PI_0D, a)
+    _add(a, PI_0D, a)   # out positional: cheaper than out= (no keyword parsing)
+    _remainder(a, TWO_PI_0D, a)
+    _subtract(a, PI_0D, a)
 
 
 def transition(dt: float) -> np.ndarray:
@@ -129,14 +136,17 @@ class StateViews:
     per track count, alternately, instead of into a new array (at 20 tracks creating a
     view or an array costs about a fifth of a NumPy operation)."""
 
-    __slots__ = ("s", "xy", "yaw", "pos", "pos_vel", "cov", "nu", "nu_yaw", "k_nu")
+    __slots__ = ("s", "xy", "yaw", "pos", "pos_vel", "cov", "nu2", "nu", "nu_yaw", "nu_copy", "k_nu")
 
     def __init__(self, s: np.ndarray):
         n = s.shape[1]
         self.s = s
         b = s.reshape(5, 3, n)   # position, velocity, p00, p01, p11 blocks
         self.xy, self.yaw, self.pos, self.pos_vel, self.cov = s[0:2], s[2], b[0], b[0:2], s[6:15]
-        self.nu = np.empty((3, n))
+        # the innovation twice, for the position and the velocity gain: K nu is then one
+        # same-shape product (broadcasting nu over K's two halves costs more than the copy)
+        self.nu2 = np.empty((2, 3, n))
+        self.nu, self.nu_copy = self.nu2[0], self.nu2[1]
         self.nu_yaw = self.nu[2]
         self.k_nu = np.empty((2, 3, n))
 
@@ -147,12 +157,12 @@ def predict_affine(s: np.ndarray, a: np.ndarray, b: np.ndarray, out: StateViews 
     dozen row operations it stands for. b may be (15, 1) or already spread to s's width
     (no broadcast: cheaper, the same sums)."""
     if out is None:
-        s = np.dot(a, s)   # the same BLAS gemm as a @ s (identical results), less dispatch
+        s = _dot(a, s)   # the same BLAS gemm as a @ s (identical results), less dispatch
         s += b
         wrap_in_place(s[2])
         return s
-    np.dot(a, s, out.s)    # the same gemm, into out's memory
-    np.add(out.s, b, out.s)
+    _dot(a, s, out.s)   # the same gemm, into out's memory
+    _add(out.s, b, out.s)
     wrap_in_place(out.yaw)
     return out.s
 
@@ -189,10 +199,11 @@ def update_with_gain(s: np.ndarray, z: np.ndarray, k: np.ndarray, covariance: np
     remembers them: the same predicted covariance and R give the same K and P'); None:
     computed. `views`: s's `StateViews` when there is one (no views to make)."""
     if views is not None:
-        nu = np.subtract(z, views.pos, views.nu)
+        _subtract(z, views.pos, views.nu)
         wrap_in_place(views.nu_yaw)
-        np.multiply(k, nu, views.k_nu)
-        np.add(views.pos_vel, views.k_nu, views.pos_vel)
+        views.nu_copy[...] = views.nu
+        _multiply(k, views.nu2, views.k_nu)
+        _add(views.pos_vel, views.k_nu, views.pos_vel)
         wrap_in_place(views.yaw)
         if covariance is not None:
             views.cov[...] = covariance
@@ -245,15 +256,17 @@ def face_weights(p: np.ndarray, has_yaw: np.ndarray, slide_var) -> np.ndarray:
     variance + pos_var (n,), v = slide_var for a track with a yaw, 0 without."""
     v = slide_var if count_nonzero(has_yaw) == has_yaw.size else np.where(has_yaw, slide_var, 0.0)
     w = np.empty((2, p.shape[0]))
-    np.add(p, v, w[1])
-    np.divide(ONE_0D, w[1], w[1])
-    np.divide(ONE_0D, p, w[0])
-    np.subtract(w[0], w[1], w[0])
+    _add(p, v, w[1])
+    _divide(ONE_0D, w[1], w[1])
+    _divide(ONE_0D, p, w[0])
+    _subtract(w[0], w[1], w[0])
     return w
 
 
-# rows of the (FACE_ROWS, n, m) buffer of `face_distances_rows`
-A2_ROW, E2_ROW, D2_ROW, SPARE_ROW = 10, 11, 12, 13
+# rows of the (FACE_ROWS, n, m) buffer of `face_distances_rows`: dx, dy, a2 adjacent (squared
+# in one call), then e2 (a2, e2 weighted in one), d2 and the spare (e2, d2, spare compared
+# in one by the tracker)
+A2_ROW, E2_ROW, D2_ROW, SPARE_ROW = 8, 9, 10, 11
 FACE_ROWS = 14
 
 
@@ -263,7 +276,7 @@ class FaceBuffers:
     about a fifth of a NumPy operation, and the step would make some twenty of them."""
 
     __slots__ = ("t", "t_xy", "t_cos", "t_sin", "t_w", "t_spread", "t_w_spread", "w", "buf", "tt", "tt_xy",
-                 "tt_cs", "tt_w", "d", "d0", "d1", "ca", "ca0", "ca1", "a2", "e2", "d2", "spare", "a2e2")
+                 "tt_cs", "tt_w", "d", "d0", "d1", "d_a2", "ca", "ca0", "ca1", "a2", "e2", "d2", "spare", "a2e2")
 
     def __init__(self, n: int, m: int):
         # per track: x, y, cos(yaw), sin(yaw), 1 / p - 1 / (p + v), 1 / (p + v)
@@ -273,10 +286,10 @@ class FaceBuffers:
         self.w = None   # the weights array spread into tt_w (the same array: not spread again)
         buf = self.buf = np.empty((FACE_ROWS, n, m))
         self.tt, self.tt_xy, self.tt_cs, self.tt_w = buf[0:4], buf[0:2], buf[2:4], buf[4:6]
-        self.d, self.d0, self.d1 = buf[6:8], buf[6], buf[7]
-        self.ca, self.ca0, self.ca1 = buf[8:10], buf[8], buf[9]
+        self.d, self.d0, self.d1, self.d_a2 = buf[6:8], buf[6], buf[7], buf[6:A2_ROW + 1]
         self.a2, self.e2, self.d2, self.spare = buf[A2_ROW], buf[E2_ROW], buf[D2_ROW], buf[SPARE_ROW]
         self.a2e2 = buf[A2_ROW:E2_ROW + 1]
+        self.ca, self.ca0, self.ca1 = buf[12:14], buf[12], buf[13]
 
 
 def face_distances_rows(xy: np.ndarray, yaw: np.ndarray, w: np.ndarray, z: np.ndarray,
@@ -299,24 +312,23 @@ def face_distances_rows(xy: np.ndarray, yaw: np.ndarray, w: np.ndarray, z: np.nd
     if fb is None:
         fb = FaceBuffers(xy.shape[1], z.shape[1])
     fb.t_xy[...] = xy
-    np.cos(yaw, fb.t_cos)
-    np.sin(yaw, fb.t_sin)
+    _cos(yaw, fb.t_cos)
+    _sin(yaw, fb.t_sin)
     fb.tt[...] = fb.t_spread
     if w is not fb.w:   # the tracker passes its remembered weights (`face_weights`) again and again
         fb.t_w[...] = w
         fb.tt_w[...] = fb.t_w_spread
         fb.w = w
-    d, ca, a2, e2 = fb.d, fb.ca, fb.a2, fb.e2
+    d, ca, d_a2 = fb.d, fb.ca, fb.d_a2
     d[...] = z[:2, None, :]
-    d -= fb.tt_xy                       # d[0] = dx, d[1] = dy
-    np.multiply(d, fb.tt_cs, ca)
-    np.add(fb.ca0, fb.ca1, a2)          # across: dx cos + dy sin, off the face line
-    np.multiply(a2, a2, a2)
-    np.multiply(d, d, d)
-    np.add(fb.d0, fb.d1, e2)
+    _subtract(d, fb.tt_xy, d)           # d[0] = dx, d[1] = dy
+    _multiply(d, fb.tt_cs, ca)
+    _add(fb.ca0, fb.ca1, fb.a2)         # across: dx cos + dy sin, off the face line
+    _multiply(d_a2, d_a2, d_a2)         # dx^2, dy^2, across^2
+    _add(fb.d0, fb.d1, fb.e2)
     # along^2 = e2 - a2: d2 = a2 / p + (e2 - a2) / (p + v) = a2 (1/p - 1/(p + v)) + e2 / (p + v)
-    np.multiply(fb.a2e2, fb.tt_w, ca)
-    np.add(fb.ca0, fb.ca1, fb.d2)
+    _multiply(fb.a2e2, fb.tt_w, ca)
+    _add(fb.ca0, fb.ca1, fb.d2)
     return fb
 
 

@@ -12,6 +12,7 @@ vehicle's motion. `Track.x, y, yaw` are always in the sensor frame of the latest
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
@@ -20,7 +21,7 @@ from ..detection import Detection
 from ..errors import ConfigError, DatasetError
 from ..pallet import FACE_800, wrap_angle
 from . import kalman
-from .kalman import count_nonzero
+from .kalman import PI_0D, TWO_PI_0D, _dot, count_nonzero
 from .association import assign, nms_radius, nms_rows, spread_apart
 from .decision import ACCEPT, REJECT, make_rule
 
@@ -28,6 +29,11 @@ CANDIDATE, CONFIRMED = 0, 1
 _STATE_NAMES = {CANDIDATE: "candidate", CONFIRMED: "confirmed"}
 _FIELDS = ("state", "confidence", "last_stamp", "last_read_stamp", "reads", "fixed", "local")
 _TIME_EPS = 1e-6  # stamps at a fixed rate accumulate rounding: 3 x 0.2 s must not exceed 0.6 s
+# NumPy names of the per-frame code as globals (a numpy module attribute costs some 20 ns
+# more at every use; kalman._add)
+_ndarray, _fromiter, _frombuffer = np.ndarray, np.fromiter, np.frombuffer
+_remainder, _subtract = np.remainder, np.subtract
+_abs, _less_equal, _logical_and = np.abs, np.less_equal, np.logical_and
 
 
 @dataclass
@@ -123,6 +129,28 @@ class TrackerConfig:
     @classmethod
     def keys(cls) -> list[str]:
         return [f.name for f in fields(cls)]
+
+
+_PACKERS: dict[int, struct.Struct] = {}
+
+
+def _doubles(v: list) -> np.ndarray:
+    """A new float64 array of the values v, each converted as np.fromiter(v, float) converts
+    it (np.array of nested lists costs a third more). struct packs them at half fromiter's
+    cost: it takes exactly the values with a float value, by their __float__ (or __index__),
+    as NumPy does (floats, ints, NumPy scalars, Fraction, Decimal; tests compare), and
+    refuses the rest (None, strings, arrays), which then go through fromiter, so that their
+    conversion (None -> nan) and errors stay NumPy's."""
+    k = len(v)
+    p = _PACKERS.get(k)
+    if p is None:
+        if len(_PACKERS) >= 256:
+            _PACKERS.clear()
+        p = _PACKERS[k] = struct.Struct(f"{k}d")
+    try:
+        return _frombuffer(bytearray(p.pack(*v)), float)   # a bytearray: writable
+    except (struct.error, TypeError, OverflowError):
+        return _fromiter(v, float, k)
 
 
 def _to_sensor(fx: float, fy: float, fyaw: float, pose) -> tuple[float, float, float]:
@@ -264,7 +292,6 @@ class Tracker:
         self.config = config if config is not None else TrackerConfig()
         c = self.config
         self._nms_radius = nms_radius(c.nms_overlap, c.footprint) if c.nms_overlap < 1.0 else 0.0
-        self._nms_radius_0d = np.array(self._nms_radius)
         self._r = np.array([[c.pos_std ** 2], [c.pos_std ** 2], [c.yaw_std ** 2]])
         self._face_gate = c.slide_std > 0 or c.gate_across > 0
         # per-step comparison constants as 0-d arrays (cheaper ufunc operands than floats)
@@ -349,7 +376,7 @@ class Tracker:
         dt = 0.0 if self._last_stamp is None else stamp - self._last_stamp
         prev_pose = self._pose
         if fixed:
-            if type(sensor_pose) is np.ndarray and sensor_pose.shape == (3,) and sensor_pose.dtype.char == "d":
+            if type(sensor_pose) is _ndarray and sensor_pose.shape == (3,) and sensor_pose.dtype.char == "d":
                 px, py, pth = sensor_pose.tolist()   # what ego-motion gives: no conversion needed
             else:
                 px, py, pth = np.asarray(sensor_pose, float).reshape(3).tolist()
@@ -408,7 +435,10 @@ class Tracker:
         # the usual frame, every track read (rows are sorted: rows == arange(n)), takes
         # the path without masks: nothing can expire (expired None)
         if rows.size == n and n:
-            zc = z.take(cols, axis=1)   # a quarter of z[:, cols]'s cost
+            # cols is rows: track k took detection k (`assign`); with m == n, z and score
+            # are then in the tracks' order already
+            in_order = cols is rows and m == n
+            zc = z if in_order else z.take(cols, axis=1)   # take: a quarter of z[:, cols]'s cost
             if self._wide_r.shape[1] != n:
                 self._wide_r = np.repeat(self._r, n, axis=1)
             if all_yaw and cov is not None:   # cov: every track had a yaw already
@@ -421,7 +451,7 @@ class Tracker:
                 kalman.update(s, zc, hc, self._wide_r)
                 self._has_yaw |= hc
             self._last_read.fill(stamp)
-            self._rule.observe(rows, score.take(cols), rows[:0])
+            self._rule.observe(rows, score if in_order else score.take(cols), rows[:0])
             expired = None
         else:
             missed = np.ones(n, bool)
@@ -493,13 +523,11 @@ class Tracker:
         if fixed:
             v += [1.0] * m
         v += [d.score for d in detections]
-        # one flat list through fromiter: a third cheaper than np.array of nested lists,
-        # the same conversion of every value (None -> nan, and the same errors)
-        a = np.fromiter(v, float, len(v)).reshape(-1, m)
+        a = _doubles(v).reshape(-1, m)
         if c.min_score > 0:
             a = a[:, a[-1] >= c.min_score]
         # NMS; the usual frame (no two detections near each other, by their y alone) skips it
-        if a.shape[1] > 1 and self._nms_radius > 0 and not spread_apart(a[1], self._nms_radius_0d):
+        if a.shape[1] > 1 and self._nms_radius > 0 and not spread_apart(a[1], self._nms_radius):
             keep = nms_rows(a, a[-1], self._nms_radius)
             if keep is not None and keep.size < a.shape[1]:
                 a = a[:, keep]
@@ -518,10 +546,10 @@ class Tracker:
         h = self._homogeneous   # [[co, -si, 0, px], [si, co, 0, py], [0, 0, 1, pth + pi]]
         h[0, 0] = h[1, 1] = co
         h[0, 1], h[1, 0], h[0, 3], h[1, 3], h[2, 3] = -si, si, px, py, pth + math.pi
-        z = np.dot(h, a[:4])
+        z = _dot(h, a[:4])
         yaw = z[2]
-        np.remainder(yaw, kalman.TWO_PI_0D, yaw)
-        np.subtract(yaw, kalman.PI_0D, yaw)
+        _remainder(yaw, TWO_PI_0D, yaw)
+        _subtract(yaw, PI_0D, yaw)
         return z, has_yaw, a[4], all_yaw
 
     @staticmethod
@@ -589,14 +617,14 @@ class Tracker:
         if g.ring is not None:
             # the footprint ring test of `_inside_confirmed` in the spare row: e2, d2 and it
             # are adjacent rows, compared with their three limits in one call
-            np.subtract(g.fb.e2, self._ring_mid, g.ring)
-            np.abs(g.ring, g.ring)
-            np.less_equal(g.compared, g.limits, g.within)
+            _subtract(g.fb.e2, self._ring_mid, g.ring)
+            _abs(g.ring, g.ring)
+            _less_equal(g.compared, g.limits, g.within)
             in_ring = count_nonzero(g.within_ring) > 0
         else:
-            np.less_equal(g.compared, g.limits, g.within)
+            _less_equal(g.compared, g.limits, g.within)
             in_ring = None
-        gate = np.logical_and(g.within_e2, g.within_d2, g.gate)
+        gate = _logical_and(g.within_e2, g.within_d2, g.gate)
         a2 = g.fb.a2
         if key is None:  # tracks without yaw have no face line: across 0
             a2 *= self._has_yaw[:, None]
