@@ -119,6 +119,15 @@ def test_paper_region_network_sees_a_32_by_32_input():
     assert [v.shape for v in a.values()] == [v.shape for v in b.values()]
 
 
+def test_every_architecture_has_default_epochs():
+    """`pallet-bench train --set config=NAME` without --epochs reads them (a missing entry
+    was an internal error)."""
+    from pallet_bench_frcnn.train import EPOCHS
+
+    assert set(EPOCHS) == set(ARCHS)
+    assert EPOCHS["paper"] == (5, 5)          # what the shipped paper weights were trained with
+
+
 def test_same_seed_same_weights_and_training_lowers_the_loss():
     torch.set_num_threads(1)
     a, losses = _few_steps(3, steps=5)

@@ -20,7 +20,7 @@ from . import weights as wfile
 from .augment import training_image
 from .config import ARCHS, Arch, FrcnnConfig
 
-EPOCHS = {"fast": (5, 8), "paper": (1, 4)}   # (region network, classifier)
+EPOCHS = {"fast": (5, 8), "paper": (5, 5)}   # (region network, classifier): one entry per ARCHS key
 BATCH_REGION, BATCH_CLASSIFIER = 8, 128
 
 
