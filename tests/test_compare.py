@@ -37,6 +37,25 @@ def test_compare_gives_a_list_with_the_same_frames(cli, dataset, tmp_path):
     assert "frame 3" in stderr and "blob" in stdout and "decoy" in stdout
 
 
+def test_one_detector_with_several_settings_side_by_side(cli, dataset, tmp_path):
+    """`NAME:KEY=VALUE` runs a detector with those settings beside its defaults (e.g. the
+    frcnn configurations, `frcnn,frcnn:config=paper`); each result says which it was."""
+    out = tmp_path / "two.json"
+    code, stdout, stderr = cli("compare", "--plugin", PLUGIN, "--detectors", "blob,blob:score=0.3:decoy=true",
+                               "--dataset", dataset, "--json", out, "--quiet")
+    assert code == 0, stderr
+    a, b = json.loads(out.read_text())
+    assert (a["detector"], a["label"]) == ("blob", "blob")
+    assert (b["detector"], b["label"]) == ("blob", "blob:score=0.3:decoy=true")
+    assert b["config"]["detector"]["score"] == 0.3 and b["config"]["detector"]["decoy"] is True
+    assert a["frames_hash"] == b["frames_hash"] and a["detection"]["tp"] == 12
+    assert "blob:score=0.3:decoy=true" in stdout
+    for bad, why in (("blob:score", "expected NAME:KEY=VALUE"), ("blob:nosuch=1", "nosuch")):
+        code, _, stderr = cli("compare", "--plugin", PLUGIN, "--detectors", f"blob,{bad}", "--dataset", dataset,
+                              "--json", tmp_path / "bad.json", "--quiet")
+        assert code == 2 and why in stderr and "Traceback" not in stderr
+
+
 @pytest.mark.slow  # spawns processes / writes the HTML report: ~10-20 s on a busy machine
 def test_parallel_jobs_give_the_same_numbers_as_sequential(dataset):
     seq = run_jobs(jobs(dataset), workers=1)

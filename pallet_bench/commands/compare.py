@@ -20,12 +20,26 @@ from .run import (Display, add_output_options, add_tracking_options, command_lin
 def add_parser(sub) -> None:
     p = sub.add_parser("compare", help="run several detectors on the same frames with the same tracker",
                        description=__doc__.split("\n\n")[0])
-    p.add_argument("--detectors", metavar="A,B,C", help="comma-separated detector names (default: all registered)")
+    p.add_argument("--detectors", metavar="A,B,C",
+                   help="comma-separated detector names (default: all registered); NAME:KEY=VALUE[:KEY=VALUE] "
+                        "runs a detector with those settings, e.g. frcnn,frcnn:config=paper")
     add_dataset(p, required=False, default="sim:standard")
     add_tracking_options(p)
     add_output_options(p)
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="run N detectors in parallel processes (default 1)")
     p.set_defaults(func=main)
+
+
+def detector_entry(entry: str) -> tuple[str, dict]:
+    """`NAME` or `NAME:KEY=VALUE[:KEY=VALUE...]` -> (name, settings)."""
+    name, *pairs = entry.split(":")
+    settings = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--detectors entry '{entry}': expected NAME:KEY=VALUE[:KEY=VALUE], got '{pair}'")
+        settings[key.strip()] = value.strip()
+    return name.strip(), settings
 
 
 def main(args) -> int:
@@ -37,17 +51,19 @@ def main(args) -> int:
     json_path, report_path = resolve_outputs(args)
     write_report = report_writer(report_path, explicit=bool(args.report))
     reg = registry_for(tuple(args.plugin))
-    names = [n.strip() for n in args.detectors.split(",") if n.strip()] if args.detectors else reg.names()
-    if not names:
+    entries = [n.strip() for n in args.detectors.split(",") if n.strip()] if args.detectors else reg.names()
+    if not entries:
         raise ConfigError(f"--detectors '{args.detectors}': no detector name in it" if args.detectors
                           else "no detector is registered")
-    if len(set(names)) != len(names):
+    if len(set(entries)) != len(entries):
         raise ConfigError(f"--detectors {args.detectors}: a detector is listed twice")
     command = command_line(args, ["detectors", "dataset", "seed", "track", "egomotion", "decision",
                                   "average-frames", "no-pallet", "json", "report", "jobs", "quiet"])
-    jobs = [Job(detector=n, dataset=args.dataset, seed=args.seed, tracker=tracker_overrides(args),
-                egomotion=args.egomotion or "auto", average_frames=args.average_frames,
-                plugins=tuple(args.plugin), no_pallet=args.no_pallet, command=command) for n in names]
+    jobs = [Job(detector=name, settings=settings, label=entry if settings else "", dataset=args.dataset,
+                seed=args.seed, tracker=tracker_overrides(args), egomotion=args.egomotion or "auto",
+                average_frames=args.average_frames, plugins=tuple(args.plugin), no_pallet=args.no_pallet,
+                command=command)
+            for entry in entries for name, settings in [detector_entry(entry)]]
     for job in jobs:   # every name and option checked before any work starts
         check_job(job, reg.get(job.detector))
     # Build every detector now, so a missing extra or missing weights shows before the
@@ -55,11 +71,11 @@ def main(args) -> int:
     built = {}
     for job in list(jobs):
         try:
-            built[job.detector] = reg.get(job.detector).make(job.settings)
+            built[job.name] = reg.get(job.detector).make(job.settings)
         except UserError as exc:
             if args.detectors:
                 raise
-            print(f"note: skipping {job.detector}: {exc}", file=sys.stderr)
+            print(f"note: skipping {job.name}: {exc}", file=sys.stderr)
             jobs.remove(job)
     if not jobs:
         raise ConfigError("no registered detector can be built here")

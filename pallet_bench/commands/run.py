@@ -133,7 +133,7 @@ def summary_table(results: list[dict], width: int = 160):
         t.add_column(c, justify="left" if c == "detector" else "right", no_wrap=True)
     for r in results:
         d, c, lo, tr, ti = (r.get(k) or {} for k in ("detection", "classification", "localisation", "tracking", "timing"))
-        name = r["detector"] + (f" ({r['failures']} failed)" if r.get("failures") else "")
+        name = (r.get("label") or r["detector"]) + (f" ({r['failures']} failed)" if r.get("failures") else "")
         t.add_row(name, fmt(d.get("ap")), fmt(d.get("precision")), fmt(d.get("recall")), fmt(d.get("f1")),
                   fmt(c.get("accuracy"), pct=True), fmt(lo.get("position_median_m")), fmt(lo.get("yaw_median_deg"), 1),
                   fmt(tr.get("confirmed_tracks")), fmt(tr.get("false_confirmations")), fmt(tr.get("mota")),

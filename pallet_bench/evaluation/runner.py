@@ -79,6 +79,9 @@ class Job:
     - `detections_path`: write the per-frame JSONL there.
     - `no_pallet`: sequences whose ground truth is unknown are known negatives (real scans
       known to hold no pallet, e.g. a bag of an office): every confirmation there is false.
+    - `label`: the job's name in events, tables and the results (`label`), where one detector
+      runs with several settings (`compare --detectors frcnn,frcnn:config=paper`); default
+      the detector's name.
     """
 
     detector: str
@@ -94,6 +97,11 @@ class Job:
     detections_path: str | None = None
     command: str = ""
     no_pallet: bool = False
+    label: str = ""
+
+    @property
+    def name(self) -> str:
+        return self.label or self.detector
 
 
 # -- configuration ---------------------------------------------------------------------
@@ -347,11 +355,11 @@ def run_job(job: Job, *, spec: DetectorSpec | None = None, detector=None,
                      for s in sequences]
     ego_name, ego_reason, no_odometry = resolve_egomotion(job.egomotion, sequences)
     ego, sensor_frame_ego = make_egomotion(ego_name), make_egomotion("none")
-    emit("start", {"detector": job.detector, "frames": sum(len(s) for s in sequences),
+    emit("start", {"detector": job.name, "frames": sum(len(s) for s in sequences),
                    "egomotion": ego_name, "egomotion_reason": ego_reason})
 
     logs, trackers, failures, ego_ms = [], {}, [], []
-    progress = _Progress(emit, job.detector)
+    progress = _Progress(emit, job.name)
     std = std_stream(job.detections_path) if job.detections_path else None
     try:  # line-buffered, straight to the final name: a crash keeps every finished frame
         out = std or (open(job.detections_path, "w", buffering=1) if job.detections_path else None)
@@ -362,7 +370,7 @@ def run_job(job: Job, *, spec: DetectorSpec | None = None, detector=None,
             for seq in sequences:
                 tracker = Tracker(tracker_config)
                 seq_ego = sensor_frame_ego if seq.name in no_odometry else ego
-                logs.append(_run_sequence(seq, detector, tracker, seq_ego, job.detector, emit, progress, out,
+                logs.append(_run_sequence(seq, detector, tracker, seq_ego, job.name, emit, progress, out,
                                           failures, ego_ms))
                 trackers[seq.name] = tracker
         progress.flush()
@@ -377,7 +385,7 @@ def run_job(job: Job, *, spec: DetectorSpec | None = None, detector=None,
                             logs, trackers, failures, ego_ms)
     results["config"]["egomotion_reason"] = ego_reason
     results["config"]["sensor_frame_sequences"] = no_odometry[:MAX_FAILURE_EXAMPLES * 10]
-    emit("done", {"detector": job.detector})
+    emit("done", {"detector": job.name})
     return results
 
 
@@ -540,6 +548,7 @@ def build_results(job: Job, spec: DetectorSpec, detector, threshold: float, trac
     return jsonable({
         "schema": SCHEMA,
         "detector": job.detector,
+        "label": job.name,
         "dataset": job.dataset,
         "sequences": len(sequences),
         "frames": int(sum(len(s) for s in sequences)),
@@ -594,7 +603,7 @@ def jsonable(obj, path: str = ""):
 
 def check_same_frames(results: list[dict]) -> None:
     """Every result was fed the very same frames (equal frames_hash), or DatasetError."""
-    hashes = {r["detector"]: r["frames_hash"] for r in results}
+    hashes = {r.get("label") or r["detector"]: r["frames_hash"] for r in results}
     if len(set(hashes.values())) > 1:
         raise DatasetError("the detectors were not fed the same frames (frames_hash "
                            + ", ".join(f"{k}={v}" for k, v in hashes.items()) + "): the source is not deterministic")
@@ -630,12 +639,12 @@ def _raise_if_error(result: dict) -> dict:
 def run_jobs(jobs: list[Job], workers: int = 1, on_event: EventFn | None = None,
              built: dict | None = None) -> list[dict]:
     """Run jobs sequentially, or in `workers` spawned processes; results in job order.
-    `built` (detector name -> built detector) spares sequential jobs a second build."""
+    `built` (job name -> built detector) spares sequential jobs a second build."""
     global _KEEP_LOADED
     if workers <= 1 or len(jobs) <= 1:
         _KEEP_LOADED = True
         try:
-            return [run_job(j, detector=(built or {}).get(j.detector), on_event=on_event) for j in jobs]
+            return [run_job(j, detector=(built or {}).get(j.name), on_event=on_event) for j in jobs]
         finally:
             _KEEP_LOADED = False
             _LOADED.clear()

@@ -29,7 +29,7 @@ def _names(runs: list[dict]) -> list[str]:
     """Detector names, made unique when the same detector ran twice (e.g. two settings)."""
     out: list[str] = []
     for run in runs:
-        base = str(run.get("detector") or "detector")
+        base = str(run.get("label") or run.get("detector") or "detector")
         name, k = base, 2
         while name in out:
             name, k = f"{base} ({k})", k + 1
