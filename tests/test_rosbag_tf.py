@@ -180,3 +180,30 @@ def test_odometry_that_starts_late_is_named_when_the_run_falls_back(tmp_path):
     assert r["config"]["sensor_frame_sequences"] == ["late/scan"]
     start = next(d for k, d in events if k == "start")
     assert "late/scan, odometry in 22 of 30 frames" in start["egomotion_reason"]
+
+
+def test_laser_beside_the_odometry_base_on_a_common_parent(tmp_path):
+    """The odometry follows base_link while the laser hangs from base_footprint (base_link's
+    parent): the mount goes up to the frame both hang from and down again."""
+    bases = base_path()
+    lasers = [compose(b, [0.2, -0.1, np.radians(20)]) for b in bases]   # in base_link: 0.25 - 0.05 ahead
+    bag = write_bag(tmp_path / "beside.bag", scans=scan_rows(lasers), odom=odom_rows(bases), odom_child="base_link",
+                    tf_static=[(10**9, 1.0, "base_footprint", "base_link", (0.05, 0.0, 0.1), Q_ID),
+                               (10**9, 1.0, "base_footprint", "laser", (0.25, -0.1, 0.3), q_yaw(np.radians(20)))])
+    (seq,) = list(open_dataset(f"rosbag:{bag}").sequences())
+    assert seq.meta["mount"] == {"base": "base_link", "frame": "laser", "x": 0.2, "y": -0.1, "yaw_deg": 20.0,
+                                 "mirrored": False}
+    for s, want in zip(seq.scans, lasers):
+        assert s.odom == pytest.approx(want, abs=1e-9)
+        assert target_in_odom_frame(s) == pytest.approx(TARGET, abs=1e-4)
+
+
+def test_a_non_finite_transform_is_skipped(tmp_path, caplog):
+    """A NaN mount would make every scan's pose NaN: it counts as damaged, like no mount."""
+    bases = base_path(4)
+    bag = write_bag(tmp_path / "nan.bag", scans=scan_rows(bases), odom=odom_rows(bases),
+                    tf_static=[(10**9, 1.0, "base_link", "laser", (float("nan"), 0.0, 0.2), Q_ID)])
+    with caplog.at_level(logging.WARNING):
+        (seq,) = list(open_dataset(f"rosbag:{bag}").sequences())
+    assert seq.meta["mount"] is None and "no static tf" in caplog.text
+    assert np.isfinite(np.stack([s.odom for s in seq.scans])).all()

@@ -79,11 +79,14 @@ class TfTree:
     def add(self, transform, stamp: float, static: bool) -> None:
         """One `geometry_msgs/TransformStamped`; a child claimed by a second parent is ignored."""
         child, parent = frame_name(transform.child_frame_id), frame_name(transform.header.frame_id)
-        if not child or not parent or self._parent.setdefault(child, parent) != parent:
-            return
         v = transform.transform
         t = np.array([v.translation.x, v.translation.y, v.translation.z], np.float64)
-        self._samples.setdefault(child, []).append((stamp, rotation(v.rotation), t))
+        q = v.rotation
+        if not (np.isfinite(t).all() and np.isfinite([q.x, q.y, q.z, q.w]).all()):
+            return                    # a damaged transform: a NaN mount would make every pose NaN
+        if not child or not parent or self._parent.setdefault(child, parent) != parent:
+            return
+        self._samples.setdefault(child, []).append((stamp, rotation(q), t))
         if static:
             self._latched.add(child)
         self._static.pop(child, None)
@@ -101,20 +104,32 @@ class TfTree:
         return self._static[child]
 
     def mount(self, base: str, frame: str) -> Mount | None:
-        """The laser `frame`'s mount on `base`, composed up the tree through static transforms;
-        None when the chain is not in the bag or moves (a pan unit, say)."""
-        base, cur = frame_name(base), frame_name(frame)
-        R, t = np.eye(3), np.zeros(3)
-        for _ in range(MAX_CHAIN):
-            if cur == base:
-                return Mount(base, frame_name(frame), float(t[0]), float(t[1]), planar_yaw(R), bool(R[2, 2] < 0))
+        """The laser `frame`'s mount on `base`, through static transforms: up the tree to
+        `base`, or to a frame both hang from (a laser on `base_footprint` while the odometry
+        follows its child `base_link`); None when no such chain is in the bag or it moves
+        (a pan unit, say)."""
+        base, frame = frame_name(base), frame_name(frame)
+        above_laser, above_base = self._static_chain(frame), self._static_chain(base)
+        common = next((f for f in above_laser if f in above_base), None)
+        if common is None:
+            return None
+        (Rl, tl), (Rb, tb) = above_laser[common], above_base[common]
+        R, t = Rb.T @ Rl, Rb.T @ (tl - tb)        # base <- common <- laser
+        return Mount(base, frame, float(t[0]), float(t[1]), planar_yaw(R), bool(R[2, 2] < 0))
+
+    def _static_chain(self, frame: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """The frame's pose (R, t) in itself and in each ancestor it reaches through static
+        transforms, nearest first."""
+        R, t, cur, out = np.eye(3), np.zeros(3), frame, {}
+        while len(out) < MAX_CHAIN and cur not in out:      # a loop in a broken tree ends the chain
+            out[cur] = (R, t)
             parent = self._parent.get(cur)
             if parent is None or not self.is_static(cur):
-                return None
+                break
             _, Re, te = self._samples[cur][-1]
             R, t = Re @ R, Re @ t + te
             cur = parent
-        return None
+        return out
 
     def ancestors(self, frame: str) -> list[str]:
         """The frame's parents, nearest first, as far as the tree goes."""
