@@ -333,6 +333,9 @@ def test_spread_apart_is_the_sorted_gap_formula():
             assert not spread_apart(v, 0.35)
         else:
             assert spread_apart(v, 0.35) == numpy_formula(v, 0.35), v.tolist()
+    # no point, or one: nothing to suppress, as the formula says (the loop read u[0] of [])
+    for v in (np.zeros(0), np.array([1.0])):
+        assert spread_apart(v, 0.35) is True and numpy_formula(v, 0.35)
 
 
 def test_assign_one_to_one_check_is_the_min_max_set_test():

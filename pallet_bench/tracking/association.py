@@ -80,6 +80,8 @@ def spread_apart(v: np.ndarray, radius: float) -> bool:
     if radius <= 0:
         return False
     u = v.tolist()
+    if not u:
+        return True             # no two points at all (as before the Python-float loop)
     u.sort()
     prev = u[0]
     for x in u[1:]:
