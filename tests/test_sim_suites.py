@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import hashlib
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -67,6 +68,22 @@ def test_a_spec_seed_selects_another_instance_of_the_suite(tmp_path):
     for bad in ("sim:smoke#seed=-1", "sim:smoke#seed=x", "sim:smoke#train"):
         with pytest.raises(DatasetError, match="a sim suite takes #seed=N"):
             open_dataset(bad)
+
+
+def test_a_suite_path_may_hold_a_hash(tmp_path):
+    """The selector is after the last '#': `sim:DIR#1/x.toml` and `sim:x#1.toml` are paths, as
+    before the selector (the first '#' used to end the path: 'unknown selector')."""
+    from pallet_bench.sources.sim import parse_sim_arg
+
+    src = Path(__file__).parents[1] / "pallet_bench" / "datasets" / "smoke.toml"
+    (tmp_path / "runs#3").mkdir()
+    for p in (tmp_path / "runs#3" / "suite.toml", tmp_path / "suite#1.toml"):
+        p.write_text(src.read_text())
+        assert parse_sim_arg(str(p)) == (str(p), None)
+        assert parse_sim_arg(f"{p}#seed=2") == (str(p), 2)
+        hashes = [frames_hash(list(open_dataset(spec, seed=seed).sequences()))
+                  for spec, seed in ((f"sim:{p}#seed=2", 0), (f"sim:{p}", 2))]
+        assert hashes[0] == hashes[1]
 
 
 def test_simulate_writes_identical_bytes_and_inspect_reads_them(cli, tmp_path):

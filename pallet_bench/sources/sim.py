@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import re
 import time
+from pathlib import Path
 from typing import Iterator
 
 from ..errors import DatasetError
@@ -15,9 +16,10 @@ from .base import Source
 
 
 def parse_sim_arg(arg: str) -> tuple[str, int | None]:
-    """(suite name or path, the seed of a `#seed=N` selector or None)."""
-    suite, sep, selector = arg.partition("#")
-    if not sep:
+    """(suite name or path, the seed of a `#seed=N` selector or None). The selector is
+    after the last '#': a suite .toml path may hold one (`runs#3/suite.toml`)."""
+    suite, sep, selector = arg.rpartition("#")
+    if not sep or "/" in selector or Path(arg).expanduser().is_file():
         return arg, None
     m = re.fullmatch(r"seed=(\d+)", selector.strip())
     if not m:
