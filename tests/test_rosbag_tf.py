@@ -207,3 +207,21 @@ def test_a_non_finite_transform_is_skipped(tmp_path, caplog):
         (seq,) = list(open_dataset(f"rosbag:{bag}").sequences())
     assert seq.meta["mount"] is None and "no static tf" in caplog.text
     assert np.isfinite(np.stack([s.odom for s in seq.scans])).all()
+
+
+def test_a_vehicle_standing_still_has_tf_odometry(tmp_path):
+    """odom -> base_link on /tf with one value all along is odometry (the vehicle stood
+    still), as before the mounts: not 'no odometry', which sent `--egomotion odometry` to
+    the sensor frame with a wrong reason."""
+    pose = np.array([1.0, 2.0, 0.5])
+    laser = compose(pose, [0.3, 0.0, 0.0])
+    tf = [(int((100.0 + 0.1 * i) * 1e9), 100.0 + 0.1 * i, "odom", "base_link", (1.0, 2.0, 0.0), q_yaw(0.5))
+          for i in range(6)]
+    bag = write_bag(tmp_path / "still.bag", scans=scan_rows([laser] * 6), tf=tf,
+                    tf_static=[(10**9, 1.0, "base_link", "laser", (0.3, 0.0, 0.2), Q_ID)])
+    src = open_dataset(f"rosbag:{bag}")
+    (seq,) = list(src.sequences())
+    assert src.odometry_from == "/tf odom -> base_link" and seq.has_odometry
+    for s in seq.scans:
+        assert s.odom == pytest.approx(laser, abs=1e-9)
+        assert target_in_odom_frame(s) == pytest.approx(TARGET, abs=1e-4)

@@ -139,11 +139,12 @@ class TfTree:
         return out
 
     def odometry_edge(self, laser_frames: list[str]) -> tuple[str, str] | None:
-        """(odometry frame, base frame) of the moving transform the odometry is read from:
-        a parent whose name holds "odom" (`odom`, `odom_combined`, `robot/odom`), over a
-        child that a laser hangs from, else over `base_footprint`/`base_link`."""
+        """(odometry frame, base frame) of the transform the odometry is read from, published
+        on /tf at least twice: a parent whose name holds "odom" (`odom`, `odom_combined`,
+        `robot/odom`), over a child that a laser hangs from, else over `base_footprint`/
+        `base_link`. Its values may all be equal: a vehicle that stood still has odometry."""
         moving = [(p, c) for c, p in self._parent.items()
-                  if "odom" in p.rsplit("/", 1)[-1] and not self.is_static(c) and len(self._samples[c]) >= 2]
+                  if "odom" in p.rsplit("/", 1)[-1] and c not in self._latched and len(self._samples[c]) >= 2]
         above = {a for f in laser_frames for a in [frame_name(f), *self.ancestors(f)]}
         for pick in ([e for e in moving if e[1] in above],
                      [e for e in moving if e[1].rsplit("/", 1)[-1] in BASE_FRAMES]):
