@@ -547,3 +547,18 @@ def test_sprt_score_model_beta_shapes():
     assert "confirmed" in run_stream(Tracker(classic_cfg), [0.55] * 12)
     with pytest.raises(ConfigError):
         TrackerConfig(sprt_pallet_shape=0.5)
+
+
+def test_speed_bench_runs_on_a_synthetic_and_a_replayed_stream(capsys):
+    """`python -m pallet_bench.tracking.bench` and its `--replay` mode (the step's cost
+    on real detections, alone and between detector calls) run and report positive times;
+    a bad dataset is one error line."""
+    from pallet_bench.tracking import bench
+
+    syn = bench.run(tracks=3, frames=50)
+    assert syn["tracks_alive_mean"] == 3 and syn["ms_per_frame_median"] > 0
+    rep = bench.replay("sim:smoke", "lines", sequences=2)
+    assert rep["sequences"] == 2 and rep["frames"] > 0 and rep["tracks_alive_mean"] > 0
+    assert rep["ms_per_step_median_replayed"] > 0 and rep["ms_per_step_median_between_detections"] > 0
+    assert bench.main(["--replay", "sim:nosuch"]) == 2
+    assert "unknown suite" in capsys.readouterr().err

@@ -5,13 +5,19 @@ Steps a tracker through a synthetic stream with `--tracks` static pallets, each 
 in every frame with position noise, so that that many tracks are alive (confirmed) in
 every measured frame; prints milliseconds per `Tracker.step` (median and mean over the
 frames after a warm-up; wall clock, and the thread's CPU time, which a busy machine
-inflates less) and the machine it ran on. A benchmark, not a test."""
+inflates less) and the machine it ran on. A benchmark, not a test.
+
+``--replay DATASET [--detector lines] [--sequences 8]`` times the step on a real stream
+instead: a detector's detections on the dataset's first sequences (tracks born and
+dying), replayed alone, and with the detector run between two steps as `pallet-bench run`
+does (which leaves the tracker's code and arrays out of the CPU caches)."""
 from __future__ import annotations
 
 import argparse
 import json
 import os
 import platform
+import sys
 import time
 import timeit
 
@@ -62,6 +68,46 @@ def run(tracks: int = 20, frames: int = 2000, rate_hz: float = 4.0, ego: bool = 
                        f"NumPy {np.__version__}"}
 
 
+def replay(dataset: str, detector: str = "lines", sequences: int = 8, decision: str = "paper",
+           track: dict | None = None, seed: int = 0) -> dict:
+    """Median ms per step on `detector`'s detections of the dataset's first `sequences`,
+    replayed alone and interleaved with the detector; ego-motion from odometry where every
+    frame of a sequence has it."""
+    from ..egomotion import make_egomotion
+    from ..evaluation.runner import load_sequences, make_tracker_config
+    from ..plugins import load_detector
+
+    seqs = load_sequences(dataset, seed)[0][:sequences]
+    _, det = load_detector(detector, {})
+    dets = [[det.detect(scan) for scan in seq.scans] for seq in seqs]
+    config = make_tracker_config({**(track or {}), "decision": decision})
+
+    def timed(interleave: bool) -> tuple[list[float], list[int]]:
+        ms, alive = [], []
+        for seq, frames in zip(seqs, dets):
+            tr, ego = Tracker(config), make_egomotion("odometry" if seq.has_odometry else "none")
+            ego.reset(seq.name)
+            for scan, d in zip(seq.scans, frames):
+                if interleave:
+                    det.detect(scan)
+                pose = ego.update(scan)
+                t0 = time.perf_counter()
+                out = tr.step(d, scan.stamp, pose)
+                ms.append((time.perf_counter() - t0) * 1e3)
+                alive.append(len(out))
+        return ms, alive
+
+    alone, alive = timed(False)
+    between, _ = timed(True)
+    probe = np.ones(20)
+    return {"dataset": dataset, "detector": detector, "sequences": len(seqs), "frames": len(alone),
+            "tracks_alive_mean": round(float(np.mean(alive)), 2), "decision": decision,
+            "ms_per_step_median_replayed": round(float(np.median(alone)), 4),
+            "ms_per_step_median_between_detections": round(float(np.median(between)), 4),
+            "numpy_add_us": round(min(timeit.repeat(lambda: probe + probe, number=20000, repeat=5)) / 20000 * 1e6, 3),
+            "load_average_1min": round(os.getloadavg()[0], 2)}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pallet_bench.tracking.bench", description=__doc__.split("\n")[0])
     ap.add_argument("--tracks", type=int, default=20)
@@ -69,9 +115,22 @@ def main(argv=None) -> int:
     ap.add_argument("--ego", action="store_true", help="pass a sensor pose (fixed-frame tracking)")
     ap.add_argument("--decision", choices=("paper", "sprt"), default="paper")
     ap.add_argument("--track", action="append", default=[], metavar="KEY=VALUE", help="a tracker setting")
+    ap.add_argument("--replay", metavar="DATASET", help="time the step on a detector's detections of DATASET")
+    ap.add_argument("--detector", default="lines", help="with --replay: the detector (default lines)")
+    ap.add_argument("--sequences", type=int, default=8, help="with --replay: how many sequences (default 8)")
     args = ap.parse_args(argv)
     track = dict(kv.partition("=")[::2] for kv in args.track)
-    print(json.dumps(run(args.tracks, args.frames, ego=args.ego, decision=args.decision, track=track), indent=2))
+    if args.replay:
+        from ..errors import UserError
+
+        try:
+            out = replay(args.replay, args.detector, args.sequences, args.decision, track)
+        except UserError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    else:
+        out = run(args.tracks, args.frames, ego=args.ego, decision=args.decision, track=track)
+    print(json.dumps(out, indent=2))
     return 0
 
 
