@@ -225,3 +225,34 @@ def test_a_vehicle_standing_still_has_tf_odometry(tmp_path):
     for s in seq.scans:
         assert s.odom == pytest.approx(laser, abs=1e-9)
         assert target_in_odom_frame(s) == pytest.approx(TARGET, abs=1e-4)
+
+
+def test_a_long_tf_stream_keeps_bounded_memory():
+    """Per frame the tree keeps its first and last transform and whether it changed; the
+    full series only under an odometry frame. 100k transforms of 20 moving joints must not
+    grow it by more than a few MB (every sample as arrays was ~43 MB)."""
+    import math
+    import tracemalloc
+    from types import SimpleNamespace as N
+
+    from pallet_bench.sources.rostf import TfTree
+
+    def tr(parent, child, x, yaw):
+        q = N(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
+        return N(header=N(frame_id=parent), child_frame_id=child,
+                 transform=N(translation=N(x=x, y=0.0, z=0.0), rotation=q))
+
+    stream = [tr("base_link", f"joint{i % 20}", 0.1 * i, 0.01 * i) for i in range(100_000)]
+    odom = [tr("odom", "base_link", 0.01 * i, 0.001 * i) for i in range(1000)]
+    tree = TfTree()
+    tracemalloc.start()
+    for i, t in enumerate(stream):
+        tree.add(t, 0.01 * i, False)
+    for i, t in enumerate(odom):
+        tree.add(t, 0.1 * i, False)
+    grown = tracemalloc.get_traced_memory()[0]
+    tracemalloc.stop()
+    assert grown < 3_000_000
+    assert not tree.is_static("joint3") and tree.odometry_edge(["laser"]) == ("odom", "base_link")
+    s = tree.series("base_link")
+    assert s.shape == (1000, 4) and s[-1] == pytest.approx([99.9, 9.99, 0.0, 0.999])

@@ -15,6 +15,7 @@ x-y plane; height, small tilts and the base's roll and pitch are dropped.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,10 +30,9 @@ def frame_name(name: str) -> str:
     return name.lstrip("/")
 
 
-def rotation(q) -> np.ndarray:
-    """The 3 x 3 rotation of a quaternion message (x, y, z, w; normalised here)."""
-    x, y, z, w = q.x, q.y, q.z, q.w
-    n = np.sqrt(x * x + y * y + z * z + w * w) or 1.0
+def quaternion_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
+    """The 3 x 3 rotation of the quaternion (x, y, z, w), normalised here."""
+    n = math.sqrt(x * x + y * y + z * z + w * w) or 1.0
     x, y, z, w = x / n, y / n, z / n, w / n
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
@@ -68,40 +68,45 @@ class Mount:
 
 
 class TfTree:
-    """Every transform of a bag's tf topics, by child frame (tf gives each frame one parent)."""
+    """A bag's tf topics, by child frame (tf gives each frame one parent). Memory stays
+    bounded on long bags: per frame its first and last transform and whether it ever
+    changed; the full (planar) series only for links under an odometry frame."""
 
     def __init__(self):
         self._parent: dict[str, str] = {}
-        self._samples: dict[str, list[tuple[float, np.ndarray, np.ndarray]]] = {}
+        self._first: dict[str, tuple] = {}        # the first sample's 7 numbers (t xyz, q xyzw)
+        self._last: dict[str, tuple] = {}         # the last sample's 7 numbers
+        self._count: dict[str, int] = {}
+        self._changed: set[str] = set()           # children whose value ever changed
         self._latched: set[str] = set()           # children published on a tf_static topic
-        self._static: dict[str, bool] = {}        # is_static, once the tree is read
+        self._series: dict[str, list[tuple[float, float, float, float]]] = {}   # odometry candidates
 
     def add(self, transform, stamp: float, static: bool) -> None:
         """One `geometry_msgs/TransformStamped`; a child claimed by a second parent is ignored."""
         child, parent = frame_name(transform.child_frame_id), frame_name(transform.header.frame_id)
         v = transform.transform
-        t = np.array([v.translation.x, v.translation.y, v.translation.z], np.float64)
         q = v.rotation
-        if not (np.isfinite(t).all() and np.isfinite([q.x, q.y, q.z, q.w]).all()):
+        raw = (v.translation.x, v.translation.y, v.translation.z, q.x, q.y, q.z, q.w)
+        if not all(map(math.isfinite, raw)):
             return                    # a damaged transform: a NaN mount would make every pose NaN
         if not child or not parent or self._parent.setdefault(child, parent) != parent:
             return
-        self._samples.setdefault(child, []).append((stamp, rotation(q), t))
+        first = self._first.setdefault(child, raw)
+        if child not in self._changed and max(abs(a - b) for a, b in zip(raw, first)) > 1e-9:
+            self._changed.add(child)
+        self._last[child] = raw
+        self._count[child] = self._count.get(child, 0) + 1
         if static:
             self._latched.add(child)
-        self._static.pop(child, None)
+        if "odom" in parent.rsplit("/", 1)[-1]:
+            self._series.setdefault(child, []).append((stamp, raw[0], raw[1], planar_yaw(quaternion_matrix(*raw[3:]))))
 
     def parent(self, child: str) -> str | None:
         return self._parent.get(frame_name(child))
 
     def is_static(self, child: str) -> bool:
         """Published on tf_static, or on tf with the same value every time."""
-        if child not in self._static:
-            samples = self._samples.get(child, [])
-            first = samples[0] if samples else None
-            self._static[child] = child in self._latched or (first is not None and all(
-                np.allclose(R, first[1], atol=1e-9) and np.allclose(t, first[2], atol=1e-9) for _, R, t in samples[1:]))
-        return self._static[child]
+        return child in self._latched or (child in self._count and child not in self._changed)
 
     def mount(self, base: str, frame: str) -> Mount | None:
         """The laser `frame`'s mount on `base`, through static transforms: up the tree to
@@ -126,7 +131,8 @@ class TfTree:
             parent = self._parent.get(cur)
             if parent is None or not self.is_static(cur):
                 break
-            _, Re, te = self._samples[cur][-1]
+            last = self._last[cur]
+            Re, te = quaternion_matrix(*last[3:]), np.array(last[:3], np.float64)
             R, t = Re @ R, Re @ t + te
             cur = parent
         return out
@@ -144,7 +150,7 @@ class TfTree:
         `robot/odom`), over a child that a laser hangs from, else over `base_footprint`/
         `base_link`. Its values may all be equal: a vehicle that stood still has odometry."""
         moving = [(p, c) for c, p in self._parent.items()
-                  if "odom" in p.rsplit("/", 1)[-1] and c not in self._latched and len(self._samples[c]) >= 2]
+                  if "odom" in p.rsplit("/", 1)[-1] and c not in self._latched and self._count[c] >= 2]
         above = {a for f in laser_frames for a in [frame_name(f), *self.ancestors(f)]}
         for pick in ([e for e in moving if e[1] in above],
                      [e for e in moving if e[1].rsplit("/", 1)[-1] in BASE_FRAMES]):
@@ -154,5 +160,4 @@ class TfTree:
 
     def series(self, child: str) -> np.ndarray:
         """(K, 4) t, x, y, yaw of `child` in its parent frame, in the order published."""
-        return np.array([(s, t[0], t[1], planar_yaw(R)) for s, R, t in self._samples.get(frame_name(child), [])],
-                        np.float64).reshape(-1, 4)
+        return np.array(self._series.get(frame_name(child), []), np.float64).reshape(-1, 4)
