@@ -256,3 +256,19 @@ def test_a_long_tf_stream_keeps_bounded_memory():
     assert not tree.is_static("joint3") and tree.odometry_edge(["laser"]) == ("odom", "base_link")
     s = tree.series("base_link")
     assert s.shape == (1000, 4) and s[-1] == pytest.approx([99.9, 9.99, 0.0, 0.999])
+
+
+def test_a_frame_with_two_parents_keeps_the_fixed_one_and_warns(tmp_path, caplog):
+    """A broken tree: the laser is under base_link on /tf_static and under base_footprint
+    on /tf (written first). The fixed link wins and the other is named in a warning."""
+    bases = base_path(4)
+    mount = np.array([0.3, 0.0, 0.0])
+    tf = [(int((100.0 + 0.1 * i) * 1e9), 100.0 + 0.1 * i, "base_footprint", "laser", (0.1, 0.0, 0.2), Q_ID)
+          for i in range(4)]
+    bag = write_bag(tmp_path / "two.bag", scans=scan_rows([compose(b, mount) for b in bases]),
+                    odom=odom_rows(bases), tf=tf,
+                    tf_static=[(10**9, 1.0, "base_link", "laser", (0.3, 0.0, 0.2), Q_ID)])
+    with caplog.at_level(logging.WARNING):
+        (seq,) = list(open_dataset(f"rosbag:{bag}").sequences())
+    assert seq.meta["mount"]["base"] == "base_link" and seq.meta["mount"]["x"] == 0.3
+    assert "tf frame 'laser' has the parent 'base_link' and also 'base_footprint'" in caplog.text

@@ -124,14 +124,19 @@ class RosbagSource(Source):
     def bag_name(self) -> str:
         return self.path.stem if self.path.is_file() else self.path.name
 
-    @staticmethod
-    def _tf_tree(r) -> TfTree:
+    def _tf_tree(self, r) -> TfTree:
+        """The bag's tf tree, tf_static topics read first: where a broken tree gives a frame
+        two parents, the fixed one wins, and the others are warned about."""
         tree = TfTree()
-        for c in [c for c in r.connections if c.msgtype in TF_TYPES]:
+        conns = [c for c in r.connections if c.msgtype in TF_TYPES]
+        for c in sorted(conns, key=lambda c: not c.topic.rstrip("/").endswith("tf_static")):
             static = c.topic.rstrip("/").endswith("tf_static")
             for t, m in _decoded(r, [c], _Damage()):      # damaged tf: fewer transforms
                 for tr in m.transforms:
                     tree.add(tr, _stamp(tr.header, t), static)
+        for child, others in sorted(tree.second_parents.items()):
+            log.warning("%s: tf frame '%s' has the parent '%s' and also %s; the first is used", self.path, child,
+                        tree.parent(child), ", ".join(f"'{p}'" for p in sorted(others)))
         return tree
 
     def _laser_frame(self, r, topic: str) -> str:

@@ -80,6 +80,7 @@ class TfTree:
         self._changed: set[str] = set()           # children whose value ever changed
         self._latched: set[str] = set()           # children published on a tf_static topic
         self._series: dict[str, list[tuple[float, float, float, float]]] = {}   # odometry candidates
+        self.second_parents: dict[str, set[str]] = {}   # a broken tree: parents ignored, by child
 
     def add(self, transform, stamp: float, static: bool) -> None:
         """One `geometry_msgs/TransformStamped`; a child claimed by a second parent is ignored."""
@@ -89,7 +90,10 @@ class TfTree:
         raw = (v.translation.x, v.translation.y, v.translation.z, q.x, q.y, q.z, q.w)
         if not all(map(math.isfinite, raw)):
             return                    # a damaged transform: a NaN mount would make every pose NaN
-        if not child or not parent or self._parent.setdefault(child, parent) != parent:
+        if not child or not parent:
+            return
+        if self._parent.setdefault(child, parent) != parent:
+            self.second_parents.setdefault(child, set()).add(parent)
             return
         first = self._first.setdefault(child, raw)
         if child not in self._changed and max(abs(a - b) for a, b in zip(raw, first)) > 1e-9:
