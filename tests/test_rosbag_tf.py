@@ -272,3 +272,22 @@ def test_a_frame_with_two_parents_keeps_the_fixed_one_and_warns(tmp_path, caplog
         (seq,) = list(open_dataset(f"rosbag:{bag}").sequences())
     assert seq.meta["mount"]["base"] == "base_link" and seq.meta["mount"]["x"] == 0.3
     assert "tf frame 'laser' has the parent 'base_link' and also 'base_footprint'" in caplog.text
+
+
+def test_a_tf_prefix_on_one_side_only_still_finds_the_mount(tmp_path):
+    """The Odometry says `base_link`, the tf tree `robot1/base_link` (a tf_prefix): the one
+    frame with that last part is the base. With two robots' frames it stays unresolved."""
+    bases = base_path(4)
+    mount = np.array([0.3, 0.0, 0.0])
+    rows = scan_rows([compose(b, mount) for b in bases])
+    one = write_bag(tmp_path / "prefix.bag", scans=rows, odom=odom_rows(bases), frame="robot1/laser",
+                    tf_static=[(10**9, 1.0, "robot1/base_link", "robot1/laser", (0.3, 0.0, 0.2), Q_ID)])
+    (seq,) = list(open_dataset(f"rosbag:{one}").sequences())
+    assert seq.meta["mount"]["base"] == "robot1/base_link" and seq.meta["mount"]["x"] == 0.3
+    for s, b in zip(seq.scans, bases):
+        assert s.odom == pytest.approx(compose(b, mount), abs=1e-9)
+    two = write_bag(tmp_path / "two_robots.bag", scans=rows, odom=odom_rows(bases), frame="robot1/laser",
+                    tf_static=[(10**9, 1.0, "robot1/base_link", "robot1/laser", (0.3, 0.0, 0.2), Q_ID),
+                               (10**9, 1.0, "robot2/base_link", "robot2/laser", (0.5, 0.0, 0.2), Q_ID)])
+    (seq,) = list(open_dataset(f"rosbag:{two}").sequences())
+    assert seq.meta["mount"] is None

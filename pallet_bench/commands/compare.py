@@ -22,7 +22,8 @@ def add_parser(sub) -> None:
                        description=__doc__.split("\n\n")[0])
     p.add_argument("--detectors", metavar="A,B,C",
                    help="comma-separated detector names (default: all registered); NAME:KEY=VALUE[:KEY=VALUE] "
-                        "runs a detector with those settings, e.g. frcnn,frcnn:config=paper")
+                        "runs a detector with those settings, e.g. frcnn,frcnn:config=paper (a value "
+                        "cannot hold ':' or ','; use a TOML settings file through `run --config` for those)")
     add_dataset(p, required=False, default="sim:standard")
     add_tracking_options(p)
     add_output_options(p)

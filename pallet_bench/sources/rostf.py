@@ -117,7 +117,7 @@ class TfTree:
         `base`, or to a frame both hang from (a laser on `base_footprint` while the odometry
         follows its child `base_link`); None when no such chain is in the bag or it moves
         (a pan unit, say)."""
-        base, frame = frame_name(base), frame_name(frame)
+        base, frame = self.resolve(base), self.resolve(frame)
         above_laser, above_base = self._static_chain(frame), self._static_chain(base)
         common = next((f for f in above_laser if f in above_base), None)
         if common is None:
@@ -125,6 +125,19 @@ class TfTree:
         (Rl, tl), (Rb, tb) = above_laser[common], above_base[common]
         R, t = Rb.T @ Rl, Rb.T @ (tl - tb)        # base <- common <- laser
         return Mount(base, frame, float(t[0]), float(t[1]), planar_yaw(R), bool(R[2, 2] < 0))
+
+    def resolve(self, name: str) -> str:
+        """A frame name as the tree spells it: itself if known, else the one known frame with
+        the same last part (an Odometry `child_frame_id` of `base_link` while tf, with a
+        tf_prefix, says `robot1/base_link`); several such frames (a multi-robot bag) or none:
+        the name as given."""
+        name = frame_name(name)
+        known = self._parent.keys() | set(self._parent.values())
+        if name in known:
+            return name
+        tail = name.rsplit("/", 1)[-1]
+        same = [f for f in known if f.rsplit("/", 1)[-1] == tail]
+        return same[0] if len(same) == 1 else name
 
     def _static_chain(self, frame: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """The frame's pose (R, t) in itself and in each ancestor it reaches through static
