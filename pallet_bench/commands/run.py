@@ -128,6 +128,8 @@ def summary_table(results: list[dict], width: int = 160):
 
     t = Table(title="pallet-bench results", title_justify="left", box=box.SIMPLE_HEAD,
               padding=(0, 1) if width >= 100 else (0, 0), pad_edge=False)
+    # "conf": pallets confirmed / pallets present where the truth has pallets (a second track
+    # on a pallet, or one on a pallet's back face, is not one more), else confirmed tracks
     cols = ["detector", "AP", "P", "R", "F1", "acc", "pos m", "yaw °", "conf", "false", "MOTA", "ms"]
     for c in cols:
         t.add_column(c, justify="left" if c == "detector" else "right", no_wrap=True)
@@ -136,9 +138,17 @@ def summary_table(results: list[dict], width: int = 160):
         name = (r.get("label") or r["detector"]) + (f" ({r['failures']} failed)" if r.get("failures") else "")
         t.add_row(name, fmt(d.get("ap")), fmt(d.get("precision")), fmt(d.get("recall")), fmt(d.get("f1")),
                   fmt(c.get("accuracy"), pct=True), fmt(lo.get("position_median_m")), fmt(lo.get("yaw_median_deg"), 1),
-                  fmt(tr.get("confirmed_tracks")), fmt(tr.get("false_confirmations")), fmt(tr.get("mota")),
+                  _confirmed(tr), fmt(tr.get("false_confirmations")), fmt(tr.get("mota")),
                   fmt(ti.get("total_ms_median"), 1))
     return t
+
+
+def _confirmed(tracking: dict) -> str:
+    """`confirmed_true/pallets` where the truth has pallets, else the confirmed tracks."""
+    true, pallets = tracking.get("confirmed_true"), tracking.get("pallets")
+    if isinstance(true, int) and isinstance(pallets, int) and pallets:
+        return f"{true}/{pallets}"
+    return fmt(tracking.get("confirmed_tracks"))
 
 
 class Display:
