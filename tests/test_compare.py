@@ -50,7 +50,8 @@ def test_one_detector_with_several_settings_side_by_side(cli, dataset, tmp_path)
     assert b["config"]["detector"]["score"] == 0.3 and b["config"]["detector"]["decoy"] is True
     assert a["frames_hash"] == b["frames_hash"] and a["detection"]["tp"] == 12
     assert "blob:score=0.3:decoy=true" in stdout
-    for bad, why in (("blob:score", "expected NAME:KEY=VALUE"), ("blob:nosuch=1", "nosuch")):
+    for bad, why in (("blob:score", "expected NAME:KEY=VALUE"), ("blob:nosuch=1", "entry 'blob:nosuch=1'"),
+                     ("blob:score=x", "entry 'blob:score=x'")):
         code, _, stderr = cli("compare", "--plugin", PLUGIN, "--detectors", f"blob,{bad}", "--dataset", dataset,
                               "--json", tmp_path / "bad.json", "--quiet")
         assert code == 2 and why in stderr and "Traceback" not in stderr

@@ -66,7 +66,12 @@ def main(args) -> int:
                 command=command)
             for entry in entries for name, settings in [detector_entry(entry)]]
     for job in jobs:   # every name and option checked before any work starts
-        check_job(job, reg.get(job.detector))
+        try:
+            check_job(job, reg.get(job.detector))
+        except ConfigError as exc:
+            if not job.label:
+                raise
+            raise ConfigError(f"--detectors entry '{job.label}': {exc}") from None
     # Build every detector now, so a missing extra or missing weights shows before the
     # first long run; without --detectors, detectors that cannot be built are skipped.
     built = {}
