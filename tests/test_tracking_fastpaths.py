@@ -399,3 +399,53 @@ def test_sprt_clip_ufunc_is_maximum_then_minimum():
     c = np.minimum(np.maximum(x, rule.clip), 1.0 - rule.clip)
     ref = rule.hit_bias + rule.a1 * np.log(c) - rule.b1 * np.log1p(-c)
     assert rule.read_llr(x).tobytes() == ref.tobytes()
+
+
+@pytest.mark.parametrize("inclusive", [True, False])
+def test_paper_verdict_among_is_the_masked_verdict(inclusive):
+    """verdict(among) == verdict() where among, PENDING elsewhere; None (no confidence
+    computed) only when nobody in `among` has N_minRead reads, i.e. all of them PENDING."""
+    rng = np.random.default_rng(3)
+    nones = 0
+    for _ in range(300):
+        n = int(rng.integers(1, 8))
+        rule = PaperRule(6, 10, 0.6, 0.35, inclusive)
+        rule.add(rng.uniform(0, 1, n))
+        for _ in range(int(rng.integers(0, 14))):
+            rows = np.flatnonzero(rng.random(n) < 0.7)
+            rule.observe(rows, rng.uniform(0, 1, rows.size), np.setdiff1d(np.arange(n), rows))
+        among = rng.random(n) < 0.6
+        full = np.where(among, rule.verdict(), 0).astype(np.int8)
+        got = rule.verdict(among.copy())
+        if got is None:
+            nones += 1
+            assert not full.any()
+            assert not (among & (rule.reads >= 10 if inclusive else rule.reads > 10)).any()
+        else:
+            assert got.dtype == np.int8 and got.tolist() == full.tolist()
+    assert 0 < nones < 300
+
+
+def test_sprt_verdict_among_is_the_masked_verdict():
+    rng = np.random.default_rng(4)
+    rule = SPRTRule(0.01, 0.01, 0.9, 0.8, 0.02, 4.0, 2.0)
+    rule.add(rng.uniform(0, 1, 40))
+    for _ in range(8):
+        rows = np.flatnonzero(rng.random(40) < 0.7)
+        rule.observe(rows, rng.uniform(0, 1, rows.size), np.setdiff1d(np.arange(40), rows))
+    among = rng.random(40) < 0.5
+    full = rule.verdict()
+    assert set(full.tolist()) == {-1, 0, 1}
+    got = rule.verdict(among)
+    assert got.dtype == np.int8 and got.tolist() == np.where(among, full, 0).tolist()
+
+
+def test_face_gate_ring_flag_is_a_python_bool():
+    """The step skips `_inside_confirmed` on `in_ring is False` (a NumPy bool never is)."""
+    tr = Tracker(TrackerConfig())
+    tr.step([Detection(0.9, 2.0, 0.5, 3.1)], 0.0)
+    tr.step([Detection(0.9, 2.0, 0.5, 3.1)], 0.25)
+    s = tr._s
+    for z, ring in ((np.array([[2.0], [0.5], [3.1]]), False), (np.array([[2.6], [0.5], [3.1]]), True)):
+        in_ring = tr._face_gate_terms(s, z)[4]
+        assert type(in_ring) is bool and in_ring is ring

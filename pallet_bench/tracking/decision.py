@@ -30,13 +30,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from .kalman import count_nonzero
+
 ACCEPT, PENDING, REJECT = 1, 0, -1
 # Constants of the per-frame arithmetic are kept as 0-d arrays: a ufunc takes one at about
 # half the overhead of a Python number (no scalar conversion), with the same values.
 _ONE_READ = np.array(1, np.int64)
 # and the ufuncs as globals (a numpy module attribute costs some 20 ns more at every use)
 _add, _subtract, _multiply, _remainder = np.add, np.subtract, np.multiply, np.remainder
-_log, _log1p, _negative = np.log, np.log1p, np.negative
+_log, _log1p, _negative, _logical_and = np.log, np.log1p, np.negative, np.logical_and
 try:  # the clip ufunc np.clip wraps: minimum(maximum(x, lo), hi) in one call, half the cost of two
     from numpy._core.umath import clip as _clip
 except ImportError:  # NumPy 1.x
@@ -83,10 +85,16 @@ class PaperRule:
         """The tracks' confidences (n,), or track i's."""
         return self.ring[i].sum(axis=-1) / np.minimum(self.reads[i], self.window)
 
-    def verdict(self) -> np.ndarray:
-        """(n,) int8: ACCEPT, REJECT or PENDING per track."""
-        c = self.confidence()
+    def verdict(self, among: np.ndarray | None = None) -> np.ndarray | None:
+        """(n,) int8: ACCEPT, REJECT or PENDING per track; with `among` (n,) bool, the
+        tracks that matter (the others read PENDING), or None when none of them has its
+        N_minRead reads yet (all PENDING): a young candidate's frame skips the confidence."""
         enough = self.reads >= self.min_reads if self.inclusive else self.reads > self.min_reads
+        if among is not None:
+            _logical_and(enough, among, enough)
+            if not count_nonzero(enough):
+                return None
+        c = self.confidence()
         v = np.zeros(c.shape[0], np.int8)
         v[enough & (c <= self.reject)] = REJECT
         v[enough & (c >= self.accept)] = ACCEPT
@@ -142,10 +150,13 @@ class SPRTRule:
         """Posterior probability of "pallet" (even prior odds) per track, or track i's."""
         return 1.0 / (1.0 + np.exp(-np.clip(self.llr[i], -700.0, 700.0)))
 
-    def verdict(self) -> np.ndarray:
+    def verdict(self, among: np.ndarray | None = None) -> np.ndarray:
+        """(n,) int8 as `PaperRule.verdict` (never None: every read can decide)."""
         v = np.zeros(self.llr.shape[0], np.int8)
         v[self.llr <= self.lower] = REJECT
         v[self.llr >= self.upper] = ACCEPT
+        if among is not None:
+            _multiply(v, among, v)
         return v
 
 

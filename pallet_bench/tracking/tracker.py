@@ -472,21 +472,22 @@ class Tracker:
 
         rejected = None
         if count_nonzero(self._state) < self._state.size:  # only candidates (state 0) are judged
-            pending = self._state == CANDIDATE
-            verdict = self._rule.verdict()
-            accepted = pending & (verdict == ACCEPT)
-            rejected = pending & (verdict == REJECT)
-            if expired is not None:
-                accepted &= ~expired
-                rejected &= ~expired
-            if accepted.any():
-                self._state[accepted] = CONFIRMED
-                for i in np.nonzero(accepted)[0].tolist():
-                    t = self._alive[i]
-                    t.confirmed_stamp = stamp
-                    self.newly_confirmed.append(t)
-            if not rejected.any():
-                rejected = None
+            judged = self._state == CANDIDATE
+            if expired is not None:   # an expired candidate dies as expired, unjudged
+                judged &= ~expired
+            # PENDING outside `judged`; None: nobody judged can be decided yet
+            verdict = self._rule.verdict(judged)
+            if verdict is not None:
+                accepted = verdict == ACCEPT
+                rejected = verdict == REJECT
+                if accepted.any():
+                    self._state[accepted] = CONFIRMED
+                    for i in np.nonzero(accepted)[0].tolist():
+                        t = self._alive[i]
+                        t.confirmed_stamp = stamp
+                        self.newly_confirmed.append(t)
+                if not rejected.any():
+                    rejected = None
 
         ex = expired is not None and bool(count_nonzero(expired))
         if ex:
@@ -620,7 +621,7 @@ class Tracker:
             _subtract(g.fb.e2, self._ring_mid, g.ring)
             _abs(g.ring, g.ring)
             _less_equal(g.compared, g.limits, g.within)
-            in_ring = count_nonzero(g.within_ring) > 0
+            in_ring = bool(count_nonzero(g.within_ring))   # a bool: the step tests `is False`
         else:
             _less_equal(g.compared, g.limits, g.within)
             in_ring = None
