@@ -120,11 +120,13 @@ def fmt(v, nd=3, pct=False) -> str:
 
 def summary_table(results: list[dict], width: int = 160):
     """The headline figures, one row per detector (fits 80 columns): AP, precision, recall,
-    F1, frame accuracy, median position / yaw error, confirmed tracks, false
-    confirmations, MOTA, median ms per frame (detector + ego-motion + tracker). Narrower
-    than 100 columns, the cells lose their padding."""
+    F1, frame accuracy, median position / yaw error, pallets confirmed (or confirmed
+    tracks), false confirmations, MOTA, median ms per frame (detector + ego-motion +
+    tracker). Narrower than 100 columns, the cells lose their padding."""
     from rich import box
     from rich.table import Table
+
+    from ..evaluation.results import label
 
     t = Table(title="pallet-bench results", title_justify="left", box=box.SIMPLE_HEAD,
               padding=(0, 1) if width >= 100 else (0, 0), pad_edge=False)
@@ -135,7 +137,7 @@ def summary_table(results: list[dict], width: int = 160):
         t.add_column(c, justify="left" if c == "detector" else "right", no_wrap=True)
     for r in results:
         d, c, lo, tr, ti = (r.get(k) or {} for k in ("detection", "classification", "localisation", "tracking", "timing"))
-        name = (r.get("label") or r["detector"]) + (f" ({r['failures']} failed)" if r.get("failures") else "")
+        name = label(r) + (f" ({r['failures']} failed)" if r.get("failures") else "")
         t.add_row(name, fmt(d.get("ap")), fmt(d.get("precision")), fmt(d.get("recall")), fmt(d.get("f1")),
                   fmt(c.get("accuracy"), pct=True), fmt(lo.get("position_median_m")), fmt(lo.get("yaw_median_deg"), 1),
                   _confirmed(tr), fmt(tr.get("false_confirmations")), fmt(tr.get("mota")),

@@ -35,6 +35,12 @@ SECTIONS = ("detection", "classification", "localisation", "tracking", "timing")
 LENIENT_KEYS = ("detector", "dataset", "frames") + SECTIONS
 
 
+def label(result: dict) -> str:
+    """A result's name in tables and reports: its `label` (a `compare --detectors` entry
+    with settings), else the detector's name (results written before labels existed)."""
+    return str(result.get("label") or result.get("detector") or "detector")
+
+
 def _keys(keys) -> str:
     return ("key" if len(keys) == 1 else "keys") + " " + ", ".join(f'"{k}"' for k in keys)
 

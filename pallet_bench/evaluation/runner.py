@@ -45,7 +45,7 @@ from ..errors import ConfigError, DatasetError, PluginError, UserError
 from ..scan import GroundTruth, ScanSequence, average_frames, frames_hash
 from .detection import MATCH_RADIUS_M, evaluate_detection, frames_from_logs
 from .records import FrameRecord, SequenceLog, std_stream
-from .results import SCHEMA
+from .results import SCHEMA, label
 
 EGOMOTIONS = ("auto", "none", "odometry", "kiss-icp")
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS",
@@ -232,8 +232,9 @@ def resolve_egomotion(name: str, sequences: list[ScanSequence]) -> tuple[str, st
             first = lacking[0]
             have = sum(sc.odom is not None for sc in first.scans)
             example = first.name if not have else f"{first.name}, odometry in {have} of {len(first)} frames"
-            return name, (f"as asked; {len(lacking)} of {len(sequences)} sequence(s) lack odometry in some or all "
-                          f"frames and are tracked in the sensor frame (none), e.g. {example}"), [s.name for s in lacking]
+            why = (f"as asked; {len(lacking)} of {len(sequences)} sequence(s) lack odometry in some or all "
+                   f"frames and are tracked in the sensor frame (none), e.g. {example}")
+            return name, why, [s.name for s in lacking]
     if name != "auto":
         return name, "as asked", []
     if sequences and all(s.has_odometry for s in sequences):
@@ -603,7 +604,7 @@ def jsonable(obj, path: str = ""):
 
 def check_same_frames(results: list[dict]) -> None:
     """Every result was fed the very same frames (equal frames_hash), or DatasetError."""
-    hashes = {r.get("label") or r["detector"]: r["frames_hash"] for r in results}
+    hashes = {label(r): r["frames_hash"] for r in results}
     if len(set(hashes.values())) > 1:
         raise DatasetError("the detectors were not fed the same frames (frames_hash "
                            + ", ".join(f"{k}={v}" for k, v in hashes.items()) + "): the source is not deterministic")

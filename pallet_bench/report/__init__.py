@@ -16,6 +16,7 @@ import os
 from pathlib import Path
 
 from ..errors import UserError
+from ..evaluation.results import label
 from . import figures as fg
 from .results import SCHEMA, check_results, get, load_results
 from .summary import COUNTS, config_table, failure_examples, fmt_plain, frame_checks, per_sequence_table, summary_table
@@ -29,7 +30,7 @@ def _names(runs: list[dict]) -> list[str]:
     """Detector names, made unique when the same detector ran twice (e.g. two settings)."""
     out: list[str] = []
     for run in runs:
-        base = str(run.get("label") or run.get("detector") or "detector")
+        base = label(run)
         name, k = base, 2
         while name in out:
             name, k = f"{base} ({k})", k + 1
