@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from bagmaker import write_bag
 
+from pallet_bench.pallet import compose
 from pallet_bench.sources import open_dataset
 
 pytest.importorskip("rosbags")
@@ -18,12 +19,6 @@ Q_ID = (0.0, 0.0, 0.0, 1.0)
 
 def q_yaw(yaw):
     return (0.0, 0.0, float(np.sin(yaw / 2)), float(np.cos(yaw / 2)))
-
-
-def compose(a, b):
-    """Planar pose a (x, y, yaw) followed by b, in a's frame."""
-    c, s = np.cos(a[2]), np.sin(a[2])
-    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], np.angle(np.exp(1j * (a[2] + b[2])))])
 
 
 def base_path(n=12):

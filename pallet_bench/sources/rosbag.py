@@ -128,9 +128,8 @@ class RosbagSource(Source):
         """The bag's tf tree, tf_static topics read first: where a broken tree gives a frame
         two parents, the fixed one wins, and the others are warned about."""
         tree = TfTree()
-        conns = [c for c in r.connections if c.msgtype in TF_TYPES]
-        for c in sorted(conns, key=lambda c: not c.topic.rstrip("/").endswith("tf_static")):
-            static = c.topic.rstrip("/").endswith("tf_static")
+        conns = [(c.topic.rstrip("/").endswith("tf_static"), c) for c in r.connections if c.msgtype in TF_TYPES]
+        for static, c in sorted(conns, key=lambda sc: not sc[0]):
             for t, m in _decoded(r, [c], _Damage()):      # damaged tf: fewer transforms
                 for tr in m.transforms:
                     tree.add(tr, _stamp(tr.header, t), static)

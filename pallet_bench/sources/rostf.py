@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..pallet import compose
+
 TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
 BASE_FRAMES = ("base_footprint", "base_link")
 MAX_CHAIN = 32            # frames between a laser and the base; more means a loop in a broken tree
@@ -57,10 +59,7 @@ class Mount:
 
     def sensor_poses(self, base_poses: np.ndarray) -> np.ndarray:
         """(K, 3) x, y, yaw of the laser in the odometry frame from the base's (K, 3)."""
-        b = np.asarray(base_poses, np.float64).reshape(-1, 3)
-        c, s = np.cos(b[:, 2]), np.sin(b[:, 2])
-        yaw = np.angle(np.exp(1j * (b[:, 2] + self.yaw)))
-        return np.stack([b[:, 0] + c * self.x - s * self.y, b[:, 1] + s * self.x + c * self.y, yaw], axis=1)
+        return compose(np.asarray(base_poses, np.float64).reshape(-1, 3), np.array([self.x, self.y, self.yaw]))
 
     def as_dict(self) -> dict:
         return {"base": self.base, "frame": self.frame, "x": round(self.x, 4), "y": round(self.y, 4),
@@ -76,10 +75,10 @@ class TfTree:
         self._parent: dict[str, str] = {}
         self._first: dict[str, tuple] = {}        # the first sample's 7 numbers (t xyz, q xyzw)
         self._last: dict[str, tuple] = {}         # the last sample's 7 numbers
-        self._count: dict[str, int] = {}
         self._changed: set[str] = set()           # children whose value ever changed
         self._latched: set[str] = set()           # children published on a tf_static topic
-        self._series: dict[str, list[tuple[float, float, float, float]]] = {}   # odometry candidates
+        # (t, x, y, yaw) of every link under an odometry frame: the odometry's candidates
+        self._series: dict[str, list[tuple[float, float, float, float]]] = {}
         self.second_parents: dict[str, set[str]] = {}   # a broken tree: parents ignored, by child
 
     def add(self, transform, stamp: float, static: bool) -> None:
@@ -99,7 +98,6 @@ class TfTree:
         if child not in self._changed and max(abs(a - b) for a, b in zip(raw, first)) > 1e-9:
             self._changed.add(child)
         self._last[child] = raw
-        self._count[child] = self._count.get(child, 0) + 1
         if static:
             self._latched.add(child)
         if "odom" in parent.rsplit("/", 1)[-1]:
@@ -110,7 +108,7 @@ class TfTree:
 
     def is_static(self, child: str) -> bool:
         """Published on tf_static, or on tf with the same value every time."""
-        return child in self._latched or (child in self._count and child not in self._changed)
+        return child in self._latched or (child in self._first and child not in self._changed)
 
     def mount(self, base: str, frame: str) -> Mount | None:
         """The laser `frame`'s mount on `base`, through static transforms: up the tree to
@@ -166,8 +164,7 @@ class TfTree:
         on /tf at least twice: a parent whose name holds "odom" (`odom`, `odom_combined`,
         `robot/odom`), over a child that a laser hangs from, else over `base_footprint`/
         `base_link`. Its values may all be equal: a vehicle that stood still has odometry."""
-        moving = [(p, c) for c, p in self._parent.items()
-                  if "odom" in p.rsplit("/", 1)[-1] and c not in self._latched and self._count[c] >= 2]
+        moving = [(self._parent[c], c) for c, rows in self._series.items() if c not in self._latched and len(rows) >= 2]
         above = {a for f in laser_frames for a in [frame_name(f), *self.ancestors(f)]}
         for pick in ([e for e in moving if e[1] in above],
                      [e for e in moving if e[1].rsplit("/", 1)[-1] in BASE_FRAMES]):
