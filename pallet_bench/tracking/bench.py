@@ -27,6 +27,13 @@ from ..detection import Detection
 from .tracker import Tracker
 
 
+def yardstick_us() -> float:
+    """A yardstick of the machine's state: one NumPy add of two 20-element arrays, in us
+    (about 0.4 on an idle desktop CPU; a shared machine's slow phases double it)."""
+    probe = np.ones(20)
+    return round(min(timeit.repeat(lambda: probe + probe, number=20000, repeat=5)) / 20000 * 1e6, 3)
+
+
 def run(tracks: int = 20, frames: int = 2000, rate_hz: float = 4.0, ego: bool = False,
         decision: str = "paper", seed: int = 0, track: dict | None = None) -> dict:
     rng = np.random.default_rng(seed)
@@ -53,15 +60,12 @@ def run(tracks: int = 20, frames: int = 2000, rate_hz: float = 4.0, ego: bool = 
             cpu.append(c1 - c0)
             alive.append(len(out))
     ms, cms = np.array(wall) * 1e3, np.array(cpu) * 1e3
-    probe = np.ones(20)
     return {"tracks_alive_mean": float(np.mean(alive)), "frames": frames,
             "ms_per_frame_median": round(float(np.median(ms)), 4),
             "ms_per_frame_mean": round(float(np.mean(ms)), 4),
             "ms_per_frame_p95": round(float(np.percentile(ms, 95)), 4),
             "cpu_ms_per_frame_median": round(float(np.median(cms)), 4),
-            # a yardstick for the machine's state: one NumPy add of two 20-element arrays
-            # (about 0.4 us on an idle desktop CPU)
-            "numpy_add_us": round(min(timeit.repeat(lambda: probe + probe, number=20000, repeat=5)) / 20000 * 1e6, 3),
+            "numpy_add_us": yardstick_us(),
             "load_average_1min": round(os.getloadavg()[0], 2),
             "decision": decision, "sensor_pose_given": ego, "track": track or {},
             "machine": f"{platform.processor() or platform.machine()}, Python {platform.python_version()}, "
@@ -99,12 +103,11 @@ def replay(dataset: str, detector: str = "lines", sequences: int = 8, decision: 
 
     alone, alive = timed(False)
     between, _ = timed(True)
-    probe = np.ones(20)
     return {"dataset": dataset, "detector": detector, "sequences": len(seqs), "frames": len(alone),
             "tracks_alive_mean": round(float(np.mean(alive)), 2), "decision": decision,
             "ms_per_step_median_replayed": round(float(np.median(alone)), 4),
             "ms_per_step_median_between_detections": round(float(np.median(between)), 4),
-            "numpy_add_us": round(min(timeit.repeat(lambda: probe + probe, number=20000, repeat=5)) / 20000 * 1e6, 3),
+            "numpy_add_us": yardstick_us(),
             "load_average_1min": round(os.getloadavg()[0], 2)}
 
 
