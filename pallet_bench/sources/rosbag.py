@@ -33,7 +33,7 @@ import numpy as np
 from ..errors import DatasetError, require
 from ..scan import GroundTruth, Scan, ScanSequence
 from .base import Source, span_problem
-from .rostf import BASE_FRAMES, TF_TYPES, Mount, TfTree, frame_name
+from .rostf import TF_TYPES, Mount, TfTree, frame_name, is_base_frame
 
 LASER = "sensor_msgs/msg/LaserScan"
 ODOM = "nav_msgs/msg/Odometry"
@@ -170,7 +170,7 @@ class RosbagSource(Source):
         if not frame:
             return None
         if base is None:
-            base = next((a for a in tree.ancestors(frame) if a.rsplit("/", 1)[-1] in BASE_FRAMES), None)
+            base = next((a for a in tree.ancestors(frame) if is_base_frame(a)), None)
         return tree.mount(base, frame) if base else None
 
     def sequences(self) -> Iterator[ScanSequence]:

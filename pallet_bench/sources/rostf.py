@@ -32,6 +32,16 @@ def frame_name(name: str) -> str:
     return name.lstrip("/")
 
 
+def unprefixed(name: str) -> str:
+    """A frame id without its tf_prefix ("robot1/base_link" is "base_link")."""
+    return name.rsplit("/", 1)[-1]
+
+
+def is_base_frame(name: str) -> bool:
+    """The vehicle's base frame (`base_footprint`, `base_link`), under any tf_prefix."""
+    return unprefixed(name) in BASE_FRAMES
+
+
 def quaternion_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
     """The 3 x 3 rotation of the quaternion (x, y, z, w), normalised here."""
     n = math.sqrt(x * x + y * y + z * z + w * w) or 1.0
@@ -100,7 +110,7 @@ class TfTree:
         self._last[child] = raw
         if static:
             self._latched.add(child)
-        if "odom" in parent.rsplit("/", 1)[-1]:
+        if "odom" in unprefixed(parent):
             self._series.setdefault(child, []).append((stamp, raw[0], raw[1], planar_yaw(quaternion_matrix(*raw[3:]))))
 
     def parent(self, child: str) -> str | None:
@@ -133,8 +143,8 @@ class TfTree:
         known = self._parent.keys() | set(self._parent.values())
         if name in known:
             return name
-        tail = name.rsplit("/", 1)[-1]
-        same = [f for f in known if f.rsplit("/", 1)[-1] == tail]
+        tail = unprefixed(name)
+        same = [f for f in known if unprefixed(f) == tail]
         return same[0] if len(same) == 1 else name
 
     def _static_chain(self, frame: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -167,7 +177,7 @@ class TfTree:
         moving = [(self._parent[c], c) for c, rows in self._series.items() if c not in self._latched and len(rows) >= 2]
         above = {a for f in laser_frames for a in [frame_name(f), *self.ancestors(f)]}
         for pick in ([e for e in moving if e[1] in above],
-                     [e for e in moving if e[1].rsplit("/", 1)[-1] in BASE_FRAMES]):
+                     [e for e in moving if is_base_frame(e[1])]):
             if pick:
                 return pick[0]
         return None
