@@ -7,7 +7,7 @@ import pytest
 from pallet_bench.errors import ConfigError
 from pallet_bench.pallet import FACE_800, relative
 from pallet_bench.sim.raycast import cast, cast_dense
-from pallet_bench.sim.render import MIN_FACE_BEAMS, render
+from pallet_bench.sim.render import MIN_BLOCK_BEAMS, render
 from pallet_bench.sim.sensor import PRESETS, S3000, SensorModel, sensor_from_config
 from pallet_bench.sim.trajectory import OdometryModel, sample, straight
 from pallet_bench.sim.world import World
@@ -61,8 +61,31 @@ def test_pallet_in_front_is_visible_with_beams_counted():
     seq = _render(_pallet_world(), np.zeros(3))
     beams = seq.meta["face_beams"][0, 0]
     # 345 mm of block on the 800 face at 3 m and 0.25 deg: about 26 beams
-    assert beams >= MIN_FACE_BEAMS and 20 <= beams <= 30
+    assert 20 <= beams <= 30
+    # 100 / 145 / 100 mm blocks: ~7.6 / 11 / 7.6 beams
+    assert list(seq.meta["block_beams"][0, 0]) in ([7, 11, 7], [8, 11, 7], [7, 11, 8], [7, 12, 7], [8, 11, 8])
     assert seq.truth.visible[0, 0]
+
+
+def test_a_face_with_one_block_hidden_is_present_but_not_visible():
+    world = _pallet_world()
+    # a post 1 m in front of the sensor-left outer block (y 0.30-0.40 at x = 3) shadows it
+    world.add_box(2.0, 0.35 * 2.0 / 3.0, 0.1, 0.1, 0.0)
+    seq = _render(world, np.zeros(3))
+    outer, middle, shadowed = seq.meta["block_beams"][0, 0]
+    assert shadowed == 0 and middle >= 10 and outer >= 7   # two blocks and an opening still in the scan
+    assert not seq.truth.visible[0, 0]
+    seq = _render(world, np.array([0.0, -0.6, 0.0]))       # stepped aside: the post no longer covers it
+    assert seq.meta["block_beams"][0, 0].min() >= MIN_BLOCK_BEAMS and seq.truth.visible[0, 0]
+
+
+def test_a_face_too_far_or_too_oblique_for_its_blocks_is_not_visible():
+    near_oblique = _render(_pallet_world(x=3.0, yaw=FACING + np.radians(60)), np.zeros(3))
+    assert near_oblique.meta["block_beams"][0, 0].min() >= MIN_BLOCK_BEAMS and near_oblique.truth.visible[0, 0]
+    # at 6 m and 70 deg an outer block is 3.4 cm wide as seen: 1-2 beams at 0.25 deg
+    far_oblique = _render(_pallet_world(x=6.0, yaw=FACING + np.radians(70)), np.zeros(3))
+    assert 0 < far_oblique.meta["block_beams"][0, 0].min() < MIN_BLOCK_BEAMS
+    assert not far_oblique.truth.visible[0, 0]
 
 
 def test_pallet_behind_a_wall_is_not_visible():

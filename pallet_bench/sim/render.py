@@ -10,11 +10,15 @@ from .sensor import SensorModel
 from .trajectory import OdometryModel
 from .world import World
 
-# A front face counts as visible when at least this many beams hit it geometrically
-# (before dropouts), unoccluded, with its centre in the field of view and in range. At
-# 0.25 deg, 5 beams span 2.2 cm per metre of range: about what a detector needs to see
-# one block; the 345 mm of block on the 800 face gives ~13 beams head-on at 6 m.
-MIN_FACE_BEAMS = 5
+# A front face counts as visible when each of its three blocks has at least this many
+# first geometric hits (before dropouts), with the face centre in the field of view and in
+# range: the whole block/opening/block/opening/block pattern is in the scan, and 3 returns
+# are the fewest that show a block as a surface (a line with a residual) rather than a
+# point. A face with a block hidden, or seen so obliquely or far that a block gets 1-2
+# beams, is "present, not visible": neither required of a detector or tracker nor held
+# against it (docs/simulator.md). Head-on at 0.25 deg the 100 mm outer block gets ~7
+# beams at 3 m and ~4 at 6 m.
+MIN_BLOCK_BEAMS = 3
 
 # Poses and odometry are rounded to 1e-9 (m, rad): libm's last bit may differ between
 # CPUs, and rounding keeps that from reaching the bytes of a written suite.
@@ -34,8 +38,8 @@ def face_in_view(sensor_pose: np.ndarray, pallets: np.ndarray, sensor: SensorMod
 
 
 def cast_frame(world: World, sensor_pose: np.ndarray, t: float, sensor: SensorModel):
-    """Perfect ranges, incidence, per-pallet front-face beam counts and the primitive hit
-    (-1 for none; segments first, then circles) for one frame."""
+    """Perfect ranges, incidence, the beams on each front block of each pallet (P, 3) and
+    the primitive hit (-1 for none; segments first, then circles) for one frame."""
     segs, front, circles = world.at(t)
     dist, hit, cosi = cast(sensor_pose[:2], sensor.angle_min + sensor_pose[2], sensor.angle_increment, sensor.beams,
                            segs, circles, sensor.range_max)
@@ -43,8 +47,15 @@ def cast_frame(world: World, sensor_pose: np.ndarray, t: float, sensor: SensorMo
     on = (hit >= 0) & (hit < segs.shape[0])
     tag = np.full(hit.shape, -1, np.int64)
     tag[on] = front[hit[on]]
-    counts = np.bincount(tag[tag >= 0], minlength=P)[:P] if P else np.zeros(0, np.int64)
+    sel = tag >= 0
+    cell = 3 * tag[sel] + world.front_blocks[hit[sel]]
+    counts = np.bincount(cell, minlength=3 * P)[:3 * P].reshape(P, 3)
     return dist, cosi, counts, hit
+
+
+def face_visible(block_beams: np.ndarray) -> np.ndarray:
+    """(P,) from the beams on each front block (P, 3): every block is seen as a surface."""
+    return (block_beams >= MIN_BLOCK_BEAMS).all(axis=1)
 
 
 def render(name: str, world: World, poses: np.ndarray, sensor: SensorModel, rng_sensor: np.random.Generator,
@@ -57,12 +68,12 @@ def render(name: str, world: World, poses: np.ndarray, sensor: SensorModel, rng_
     odom = np.round(odometry.run(poses, rng_odom), DECIMALS) if odometry is not None else None
     pallets = np.round(world.pallet_poses, DECIMALS)
     visible = np.zeros((T, pallets.shape[0]), bool)
-    beams_on_face = np.zeros((T, pallets.shape[0]), np.int64)
+    block_beams = np.zeros((T, pallets.shape[0], 3), np.int64)
     scans = []
     for t in range(T):
         dist, cosi, counts, hit = cast_frame(world, poses[t], float(stamps[t] - t0), sensor)
-        beams_on_face[t] = counts
-        visible[t] = (counts >= MIN_FACE_BEAMS) & face_in_view(poses[t], pallets, sensor)
+        block_beams[t] = counts
+        visible[t] = face_visible(counts) & face_in_view(poses[t], pallets, sensor)
         ranges = sensor.measure(dist, cosi, rng_sensor)
         scans.append(Scan.create(ranges, sensor.angle_min, sensor.angle_increment, float(stamps[t]),
                                  range_min=sensor.range_min, range_max=sensor.range_max,
@@ -70,5 +81,6 @@ def render(name: str, world: World, poses: np.ndarray, sensor: SensorModel, rng_
     truth = GroundTruth(pallets=pallets, sensor_poses=np.asarray(poses, np.float64), visible=visible,
                         pallet_count=int(pallets.shape[0]))
     m = dict(meta or {})
-    m["face_beams"] = beams_on_face
+    m["block_beams"] = block_beams
+    m["face_beams"] = block_beams.sum(axis=2)
     return ScanSequence(name, scans, truth, m)

@@ -56,16 +56,19 @@ class Person:
 class World:
     segments: list = field(default_factory=list)       # arrays (k, 4)
     seg_front: list = field(default_factory=list)      # arrays (k,) pallet index of a front-face segment, else -1
+    seg_block: list = field(default_factory=list)      # arrays (k,) which front block (0..2) a front-face segment is, else -1
     seg_kind: list = field(default_factory=list)       # one kind name per added array
     circles: list = field(default_factory=list)        # (x, y, r)
     people: list = field(default_factory=list)
     pallets: list = field(default_factory=list)        # front face poses of true pallets
     objects: dict = field(default_factory=dict)        # kind -> count, for meta
 
-    def _add(self, kind: str, segs: np.ndarray, front: np.ndarray | None = None) -> None:
+    def _add(self, kind: str, segs: np.ndarray, front: np.ndarray | None = None,
+             block: np.ndarray | None = None) -> None:
         segs = np.asarray(segs, float).reshape(-1, 4)
         self.segments.append(segs)
         self.seg_front.append(np.full(len(segs), -1, np.int64) if front is None else front)
+        self.seg_block.append(np.full(len(segs), -1, np.int64) if block is None else block)
         self.seg_kind.append(kind)
         self.objects[kind] = self.objects.get(kind, 0) + 1
 
@@ -91,6 +94,7 @@ class World:
         idx = np.arange(9) if keep_blocks is None else np.asarray(keep_blocks)
         segs = rectangle_segments(rects[idx], pallet_body_frame(face_pose))
         front = np.full(len(segs), -1, np.int64)
+        block = np.full(len(segs), -1, np.int64)
         p = -1
         if truth:
             p = len(self.pallets)
@@ -99,7 +103,8 @@ class World:
             for k, b in enumerate(idx):
                 if b < 3:
                     front[4 * k + 3] = p       # edge from (x0, y1) back to (x0, y0)
-        self._add(kind, segs, front)
+                    block[4 * k + 3] = b
+        self._add(kind, segs, front, block)
         return p
 
     def add_rack(self, p0, p1, upright_spacing: float, *, upright=(0.10, 0.08), beam: bool = False,
@@ -124,6 +129,12 @@ class World:
         front = np.concatenate(self.seg_front) if self.seg_front else np.zeros(0, np.int64)
         circ = [np.asarray(self.circles, float).reshape(-1, 3)] + [p.legs(t) for p in self.people]
         return segs, front, np.concatenate(circ)
+
+    @property
+    def front_blocks(self) -> np.ndarray:
+        """(S,) for each segment of `at()`: which front block (0..2) of its pallet's face it
+        is, else -1."""
+        return np.concatenate(self.seg_block) if self.seg_block else np.zeros(0, np.int64)
 
     @property
     def pallet_poses(self) -> np.ndarray:
