@@ -148,6 +148,16 @@ def test_hidden_pallet_detections_are_dont_care():
     assert d["fp"] == 0 and d["tp"] == 0
 
 
+def test_a_frame_flagged_only_on_a_hidden_pallet_is_left_out_of_the_frame_test():
+    on_hidden = frame([det(0.9, 4, 0)], [], 0, hidden=[[4.1, 0.0]], has_pallet=False)
+    elsewhere = frame([det(0.9, 4, 0), det(0.8, 1, 1)], [], 1, hidden=[[4.1, 0.0]], has_pallet=False)
+    clean = frame([det(0.2, 1, 1)], [], 2, hidden=[[4.1, 0.0]], has_pallet=False)
+    c = evaluate_detection([on_hidden], 0.5).classification
+    assert c["accuracy"] is None and c["frames_without"] == 0
+    c = evaluate_detection([on_hidden, elsewhere, clean], 0.5).classification
+    assert c["frames_without"] == 2 and c["flagged_without"] == 1 and c["accuracy"] == 0.5
+
+
 def test_failed_frame_counts_its_pallets_as_missed():
     r = evaluate_detection([frame([], [[2, 0, FACING]], failed=True)], 0.5).detection
     assert r["fn"] == 1 and r["recall"] == 0.0

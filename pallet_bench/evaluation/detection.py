@@ -13,7 +13,8 @@ Which frames count:
   is present and not visible in that frame (`hidden`: out of range, too few beams,
   occluded), or of the back 800 face of a pallet seen from behind (its other end shows
   the same pattern; the truth names one face), is "don't care": neither a true nor a
-  false positive.
+  false positive; and a frame with no visible pallet that only such detections flag is
+  left out of the frame-level accuracy.
 
 A figure the data cannot support is None (JSON null), never 0.
 """
@@ -159,7 +160,16 @@ def evaluate_detection(frames: Sequence[FrameData], threshold: float,
     cls_n = cls_ok = with_p = without_p = p_hit = e_flag = 0
     for f in frames:
         above = f.scores >= threshold
-        if f.has_pallet is not None:
+        ignore = np.zeros(f.scores.size, bool)
+        if f.truth is not None:
+            xy = f.poses[:, :2]
+            flags = score_order_matches(xy, f.scores, f.truth[:, :2], match_radius)
+            if f.hidden is not None and f.hidden.size and f.scores.size:
+                ignore = ~flags & (distances(xy, f.hidden).min(axis=1) <= match_radius)
+        # a frame with no visible pallet, flagged only by detections on a present but
+        # hidden face, is "don't care" for the frame test as those detections are for AP
+        dont_care = f.has_pallet is False and bool(above.any()) and not (above & ~ignore).any()
+        if f.has_pallet is not None and not dont_care:
             predicted = bool(above.any())
             cls_n += 1
             cls_ok += int(predicted == f.has_pallet)
@@ -172,11 +182,6 @@ def evaluate_detection(frames: Sequence[FrameData], threshold: float,
         n_eval += 1
         k = f.truth.shape[0]
         n_pos += k
-        xy = f.poses[:, :2]
-        flags = score_order_matches(xy, f.scores, f.truth[:, :2], match_radius)
-        ignore = np.zeros(f.scores.size, bool)
-        if f.hidden is not None and f.hidden.size and f.scores.size:
-            ignore = ~flags & (distances(xy, f.hidden).min(axis=1) <= match_radius)
         all_scores.append(f.scores[~ignore])
         all_tp.append(flags[~ignore])
         tp = int(flags[above].sum())
