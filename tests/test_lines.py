@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from detector_scenes import clutter_scene, face_pose, pallet_scene, room, scan_of, side_on_pallet
-from pallet_bench.pallet import BLOCK_DEPTH, FACE_800, PALLET_LENGTH
+from pallet_bench.pallet import BLOCK_DEPTH, FACE_800, FACE_1200, PALLET_LENGTH
 from pallet_bench.plugins import load_detector
-from pallet_bench_lines.detector import FEATURES, MIN_SCORE, _Beams, block_widths
+from pallet_bench_lines.detector import FEATURES, MIN_SCORE, _Beams, block_widths, front_view_deg
 
 WIDTHS = FEATURES.index("widths")
 ROWS = (0.0, (PALLET_LENGTH - BLOCK_DEPTH) / 2, PALLET_LENGTH - BLOCK_DEPTH)   # block rows behind the face
@@ -103,12 +103,66 @@ def test_blocks_ahead_counts_a_row_in_front():
 
 def test_inner_rows_of_a_side_on_pallet_are_not_faces():
     """The 800 rows behind a pallet's 1200 side (PDT's Class2 look-alikes) are rejected by
-    the `ahead` feature: without it the same scenes give faces."""
+    the `ahead` feature and by `inner_view` (the row in front of them is seen beyond
+    max_view_deg), each alone: without both the same scenes give faces."""
     _, det = load_detector("lines", {})
-    _, blind = load_detector("lines", {"w_ahead": 0.0})
+    _, ahead_only = load_detector("lines", {"inner_view": "false"})
+    _, view_only = load_detector("lines", {"w_ahead": 0.0})
+    _, blind = load_detector("lines", {"w_ahead": 0.0, "inner_view": "false"})
     scans = [side_on_pallet(yaw, seed) for yaw in (0.3, -0.5) for seed in (0, 1)]
-    assert all(max((d.score for d in det.detect(s)), default=0.0) < 0.5 for s in scans)
+    for guarded in (det, ahead_only, view_only):
+        assert all(max((d.score for d in guarded.detect(s)), default=0.0) < 0.5 for s in scans)
     assert sum(max((d.score for d in blind.detect(s)), default=0.0) >= 0.5 for s in scans) >= 2
+
+
+
+def side_pallet_off_axis(x0: float, y0: float, yaw: float, seed: int):
+    """`side_on_pallet` moved `y0` to the side: its outer 800 row is seen nearly edge-on
+    (beyond max_view_deg), the inner rows behind it less obliquely (PDT Class2 Scan150)."""
+    w = room()
+    rot = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+    for lo8, hi8 in FACE_800.block_intervals():
+        for lo12, hi12 in FACE_1200.block_intervals():
+            p = rot @ np.array([(lo8 + hi8) / 2, (lo12 + hi12) / 2]) + [x0 + 0.4, y0]
+            w.add_box(p[0], p[1], hi8 - lo8, hi12 - lo12, yaw)
+    return scan_of(w, seed=seed)
+
+
+def test_front_view_deg():
+    """The view angle of the face one row in front of a face, towards the sensor."""
+    c, d = np.array([[2.0, 0.0], [2.0, 0.0]]), np.array([[0.0, 1.0], [0.0, -1.0]])   # head-on, either direction
+    assert front_view_deg(c, d, 0.53) == pytest.approx([0.0, 0.0], abs=1e-6)
+    # a face along the ray at 45 deg to its normal: moved 0.5 m towards the sensor along that normal
+    u = np.array([[np.sqrt(0.5), np.sqrt(0.5)]])
+    c = np.array([[2.0, 1.0]])
+    n = np.array([-u[0, 1], u[0, 0]]) * (-1 if np.dot([-u[0, 1], u[0, 0]], c[0]) > 0 else 1)
+    front = c[0] + 0.5 * n
+    want = np.degrees(np.arccos(-front @ n / np.hypot(*front)))
+    assert front_view_deg(c, u, 0.5)[0] == pytest.approx(want, abs=1e-9)
+
+
+def test_inner_rows_behind_an_edge_on_row_are_not_reported():
+    """`inner_view`: an inner 800 row of a pallet showing its 1200 side, whose outer row
+    (the one in front of it) is seen beyond max_view_deg, is not reported; without the
+    rule the same scenes give faces."""
+    _, det = load_detector("lines")
+    _, blind = load_detector("lines", {"inner_view": "false"})
+    scans = [side_pallet_off_axis(x0, y0, yaw, seed) for x0, y0, yaw in ((1.6, 1.0, 0.2), (2.0, 1.3, 0.2), (1.6, 0.6, -0.3))
+             for seed in range(3)]
+    assert all(max((d.score for d in det.detect(s)), default=0.0) < 0.05 for s in scans)
+    assert sum(max((d.score for d in blind.detect(s)), default=0.0) > 0.1 for s in scans) >= 6
+
+
+@pytest.mark.parametrize("bearing", [-20.0, 20.0])
+def test_inner_view_keeps_oblique_faces(bearing):
+    """A pallet face seen at 60 deg (its own face in front, nothing ahead of it) is reported
+    the same with and without `inner_view`."""
+    _, det = load_detector("lines")
+    _, blind = load_detector("lines", {"inner_view": "false"})
+    for seed in range(3):
+        scan = scan_of(pallet_scene(face_pose(2.5, bearing, 60.0)), seed=seed)
+        found = det.detect(scan)
+        assert found == blind.detect(scan) and max(d.score for d in found) >= 0.5
 
 
 # -- the fast paths against plain references ---------------------------------------------

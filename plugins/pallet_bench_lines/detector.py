@@ -13,7 +13,8 @@ Steps per scan (docs/detectors.md draws them):
 5. the refined faces' blocks are measured: widths unlike both a pallet's profiles (the
    model's and PDT's alike 8-9 cm blocks) are one more feature, and another row of blocks
    one block spacing in front of the face (the face is then a pallet's inner row, or the
-   800 row of a pallet showing its 1200 side) is another;
+   800 row of a pallet showing its 1200 side) is another, and such an inner row is
+   reported only if the row in front of it is seen within `max_view_deg` (`inner_view`);
 6. the score is a logistic of the check's features (weights fitted by
    `python -m pallet_bench_lines.fit`); overlapping faces keep the best.
 """
@@ -95,6 +96,7 @@ class LinesConfig:
     w_widths: float = 0.08              # residual weight: per cm the blocks' widths miss the nearest profile
     w_ahead: float = 2.0                # residual weight: blocks beyond one with another block 0.53 m in front, per block
     ahead_radius: float = 0.06          # a return this close to where that block would be counts
+    inner_view: bool = True             # a face with a row ahead is reported only if that row is seen within max_view_deg
     width_tol: float = 0.015            # block widths within this of a profile's cost nothing
     alike_block: float = 0.082          # the second profile: every block this wide (PDT's pallets at scan height)
     view_soft_deg: float = 50.0         # view angle (ray to the face vs its normal) that starts to cost
@@ -207,6 +209,14 @@ class LinesDetector:
         # return ahead of one block is chance, clutter; two or more make a row)
         feats[live, AHEAD] = inner_row_cost(beams.xy[np.isfinite(beams.ranges)], c[live], d[live], model,
                                             cfg.ahead_radius)
+        if cfg.inner_view:
+            # a face with a row of blocks in front of it is an inner row: the pallet's face is
+            # that row, so it is reported only where that face could be, seen within
+            # max_view_deg (PDT's Class2 pallets showing their 1200 side: the inner 800 rows
+            # are seen at 58-71 deg, the outer one they stand behind at 70-82 deg)
+            rows = live[feats[live, AHEAD] > 0]
+            if len(rows):
+                ok[rows] &= front_view_deg(c[rows], d[rows], model.row_spacing) <= cfg.max_view_deg
         return c, d, feats, ok
 
     # -- proposals: pairs of block-sized clusters spaced like two blocks of the model ---------
@@ -467,6 +477,19 @@ def _first_cells(P: int, cells: int) -> np.ndarray:
     out = (np.arange(P) * cells)[:, None]
     out.flags.writeable = False
     return out
+
+
+def front_view_deg(c: np.ndarray, d: np.ndarray, spacing: float) -> np.ndarray:
+    """View angles (K,) in degrees (between the ray to the centre and the face normal) of
+    the faces `spacing` in front of K faces (centres c (K, 2), unit directions d (K, 2)),
+    moved along their normals towards the sensor: the front row of a pallet whose inner
+    row is the face given."""
+    cx, cy, dx, dy = c[:, 0], c[:, 1], d[:, 0], d[:, 1]
+    cn = dx * cy - dy * cx                       # n . c for the normal n = (-dy, dx)
+    m = np.where(cn > 0, -spacing, spacing)      # spacing times the sign turning n to the sensor
+    # the face in front: c + m n, at -|n . c| + spacing along the normal towards the sensor
+    cos = (np.abs(cn) - spacing) / np.hypot(cx - m * dy, cy + m * dx)
+    return np.degrees(np.arccos(np.minimum(cos, 1.0)))
 
 
 def _no_candidates():
