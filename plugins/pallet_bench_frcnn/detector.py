@@ -63,9 +63,11 @@ class FrcnnDetector:
         self._warned: set[str] = set()
         self._lines = None
         if config.pose == "lines":
-            from pallet_bench_lines.detector import LinesDetector
+            from pallet_bench_lines.detector import LinesConfig, LinesDetector
 
-            self._lines = LinesDetector()
+            # every face hypothesis, inner rows included: which of them is a pallet is this
+            # detector's call (its networks, then `ahead_veto`), not lines' reporting rule
+            self._lines = LinesDetector(LinesConfig(inner_view=False))
 
     # --- field notes: the weights know what they were trained for; say so once when input leaves it
     def _warn_once(self, key: str, msg: str) -> None:
