@@ -181,6 +181,21 @@ def test_fit_cli_checks_shares_before_any_work(capsys):
     assert "--shares" in capsys.readouterr().err
 
 
+def test_fit_cli_cross_validates_by_sequence(capsys):
+    """`--cv` on a simulated suite folds by sequence (3 in sim:smoke), the second copy of
+    the suite giving every fold both kinds of faces; without it, the fold that leaves only
+    pallets is named in a one-line error."""
+    from pallet_bench_icp.fit import main
+    args = ["--dataset", "sim:smoke", "--free", "w_inner_empty,w_no_inner", "--fit-scale", "--offset", "accuracy", "--cv"]
+    assert main(args[:2] + ["--dataset", "sim:smoke"] + args[2:]) == 0
+    out = capsys.readouterr().out
+    assert "# sim:smoke cross-validated over 3 folds by file: AP " in out
+    assert "score_scale = " in out and "w_no_inner = " in out
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --cv: without the fold ") and len(err.strip().splitlines()) == 1
+
+
 def test_width_settings_are_checked():
     from pallet_bench.errors import ConfigError
     with pytest.raises(ConfigError, match="width_tol"):
@@ -223,3 +238,107 @@ def test_block_distance_is_the_nearest_of_the_nine_blocks():
     brute = np.where(outside > 0, outside, np.maximum(inside, 0.0)).min(axis=1)
     assert np.array_equal(block_distance(q[:, 0], q[:, 1]), brute)
     assert block_distance(np.array([0.0725, -0.1]), np.zeros(2)).tolist() == pytest.approx([0.0725, 0.1])
+
+
+def front_row_only(pose):
+    """The three blocks of a face and nothing behind them: a row of three things spaced
+    like a pallet's blocks (what PDT's Class2 look-alikes mostly are)."""
+    w = room()
+    w._add("row", rectangle_segments(block_rectangles()[:3], pallet_body_frame(pose)))
+    return w
+
+
+def true_face(pose):
+    body = pallet_body_frame(pose)
+    return body[None, :2], np.array([[-np.sin(body[2]), np.cos(body[2])]])
+
+
+@pytest.mark.parametrize("where", NEAR + [(1.5, 10, 35), (2.0, -20, -45)])
+def test_inner_costs_see_the_pallet_behind_its_face(detectors, where):
+    """A EUR pallet's inner and back rows show beside or through its face, square on or
+    turned: its front face pays nothing. A row of three blocks with nothing behind has
+    its inner-row places seen empty (all but those its own blocks hide: turned by 45 deg,
+    two of the three) and no return at any of the six places."""
+    from pallet_bench_icp.detector import _Beams
+    det = detectors[0]
+    pose = face_pose(*where)
+    c, d = true_face(pose)
+    for seed in (0, 1):
+        with np.errstate(all="ignore"):
+            pallet = det._row_costs(_Beams(scan_of(eur(pose), seed=seed), det.config.max_range), c, d)[1:]
+            row = det._row_costs(_Beams(scan_of(front_row_only(pose), seed=seed), det.config.max_range), c, d)[1:]
+        assert [v.tolist() for v in pallet] == [[0.0], [0.0]], (where, seed)
+        assert row[0][0] >= (1 if abs(where[2]) > 40 else 2) and row[1].tolist() == [1.0], (where, seed, row)
+
+
+@pytest.mark.parametrize("where", NEAR)
+def test_a_row_with_nothing_behind_scores_below_half(detectors, where):
+    """The same three blocks as a pallet's face score >= 0.75 with the pallet behind them
+    and below the 0.5 threshold without it; the inner-row costs are what makes it (with
+    their weights at 0 the row alone scores higher)."""
+    det = detectors[0]
+    plain = load_detector("icp", {"w_inner_empty": "0", "w_no_inner": "0"})[1]
+    pose = face_pose(*where)
+    for seed in (0, 1):
+        row = scan_of(front_row_only(pose), seed=seed)
+        assert face_score(det, scan_of(eur(pose), seed=seed), pose) >= 0.75, (where, seed)
+        assert face_score(det, row, pose) < 0.5, (where, seed)
+        assert face_score(plain, row, pose) > face_score(det, row, pose) + 0.1, (where, seed)
+
+
+def test_seen_through_tells_open_space_from_a_hidden_place(detectors):
+    """A place behind a block (the beams towards it end in front of it) is not seen
+    through; a place in open floor with the wall far behind is; one outside the field of
+    view is not; on a full-circle scan the beams towards a place are taken across the seam."""
+    from pallet_bench_icp.detector import _Beams
+    det = detectors[0]
+    w = room()
+    w.add_box(1.5, 0.0, 0.2, 0.2, 0.0)
+    beams = _Beams(scan_of(w, seed=0), det.config.max_range)
+    with np.errstate(all="ignore"):
+        seen = det._seen_through(beams, [2.0, 2.0, 5.5], [0.0, 1.0, -1.5])
+    assert seen == [False, True, True]
+    # behind a 190 deg scanner, on either side: no beam points there
+    assert det._seen_through(beams, [-2.0, -2.0], [0.5, -0.5]) == [False, False]
+    # a full turn with its seam behind the sensor: the beams towards (-2.5, 0) are the
+    # first 7 and the last 6 of the scan (one beam per 0.25 deg): the last 6 and the first
+    # ending at 1 m hide the place (7 of 13), the last 6 alone do not
+    from types import SimpleNamespace
+    for first, want in ((True, False), (False, True)):
+        ranges = np.full(1440, 5.0)
+        ranges[-6:] = 1.0
+        ranges[0] = 1.0 if first else 5.0
+        circle = SimpleNamespace(ranges=ranges, n=1440, angle_min=-np.pi, inc=np.radians(0.25), full_circle=True)
+        assert det._seen_through(circle, [-2.5], [-1e-9]) == [want], first
+
+
+def test_fit_scale_and_accuracy_offset():
+    """With `fit_scale` the logistic recovers the score_scale and the free weights that
+    generated the labels (held weights keep their ratios); `accuracy_offset` puts the
+    offset between the frames' least residuals where the frame decision is best."""
+    from pallet_bench_icp.detector import ICPConfig
+    from pallet_bench_icp.fit import PARTS, WEIGHTS, Frame, accuracy_offset, fit, weights_of
+    cfg = ICPConfig()
+    rng = np.random.default_rng(1)
+    n = 30000
+    X = np.abs(rng.normal(0, 0.1, (n, len(PARTS))))
+    X[:, PARTS.index("inner_empty")] = rng.uniform(0, 1, n)
+    w = np.array([getattr(cfg, k) for k in WEIGHTS])
+    w[WEIGHTS.index("w_inner_empty")] = 1.5
+    y = (rng.uniform(size=n) < 1 / (1 + np.exp((X @ w - 1.6) / 0.3))).astype(float)
+    out, _ = fit(X, y, np.ones(n), cfg, ["w_inner_empty"], l2=1e-3, fit_scale=True)
+    assert out["score_scale"] == pytest.approx(0.3, rel=0.1)
+    assert out["w_inner_empty"] == pytest.approx(1.5, rel=0.1)
+    assert out["score_offset"] == pytest.approx(1.6, abs=0.1)
+
+    def frame(least: float, has: bool) -> Frame:
+        parts = np.zeros((1, len(PARTS)))
+        parts[0, PARTS.index("inner_empty")] = least
+        return Frame(("g",), parts, np.zeros((1, 2)), np.zeros((1, 2)), [None], None, None, has, "s", 0)
+
+    # pallets at least residuals 1, 2, 3; empty frames at 2.5, 4, 5: one error at best,
+    # for any offset in [2, 2.5) or [3, 4): the middle of the best candidates
+    frames = [frame(v, True) for v in (1, 2, 3)] + [frame(v, False) for v in (2.5, 4, 5)]
+    settings = {k: 0.0 for k in WEIGHTS} | {"w_inner_empty": 1.0}
+    offset = accuracy_offset(frames, weights_of(settings))
+    assert 2.0 <= offset < 2.5 or 3.0 <= offset < 4.0

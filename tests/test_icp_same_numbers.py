@@ -1,5 +1,5 @@
 """The `icp` detector's shortcuts give bit for bit the numbers of the shared functions they
-stand in for (`segments.face_beams`, `segments.inner_row_cost`, the beam check's table
+stand in for (`segments.face_beams`, `segments.inner_row_cost` and `blocks_ahead`, the beam check's table
 sums, the grouped Kabsch solve), on seeded simulated scans and random faces: its
 detections stay what the plain formulas give."""
 from __future__ import annotations
@@ -10,7 +10,7 @@ import pytest
 from detector_scenes import face_pose, room, scan_of
 from pallet_bench.pallet import FACE_800, pallet_body_frame
 from pallet_bench.plugins import load_detector
-from pallet_bench.segments import face_beams, inner_row_cost
+from pallet_bench.segments import blocks_ahead, face_beams, inner_row_cost
 
 pytest.importorskip("open3d")
 
@@ -70,9 +70,18 @@ def test_ahead_cost_is_inner_row_cost(det, seed):
     for rows in (slice(0, 1), slice(0, 3), slice(None)):
         want = inner_row_cost(beams.pts, c[rows], d[rows], FACE_800, det.config.ahead_radius)
         assert _same(det._ahead_cost(beams, c[rows], d[rows]), want), (seed, rows)
+        # the same probes of `_row_costs` (with the inner and back rows'), and its "no return
+        # at any inner or back row place" is `blocks_ahead` one and two rows behind
+        ahead, _, no_inner = det._row_costs(beams, c[rows], d[rows])
+        assert _same(ahead, want), (seed, rows)
+        behind = [blocks_ahead(beams.pts, c[rows], d[rows], det._ahead_centres, -k * FACE_800.row_spacing,
+                               det.config.ahead_radius) for k in (1, 2)]
+        assert _same(no_inner, (behind[0] + behind[1] == 0).astype(np.float64)), (seed, rows)
         if rows == slice(None):
             assert (want > 0).any() and (want == 0).any(), want        # both cases are exercised
+            assert (no_inner > 0).any() and (no_inner == 0).any(), no_inner
     assert det._ahead_cost(beams, c[:0], d[:0]).shape == (0,)
+    assert [v.shape for v in det._row_costs(beams, c[:0], d[:0])] == [(0,)] * 3
 
 
 def test_check_shares_are_the_table_sums(det):

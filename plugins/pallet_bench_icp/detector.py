@@ -15,7 +15,10 @@ Steps per scan (docs/detectors.md):
 4. score: a logistic of a residual made of the fitness and inlier RMSE over the returns
    inside the footprint (all nine blocks), the same beam check on the fitted face and the
    block-width evidence (the narrowest block wider than the model's end blocks: PDT's
-   Class2 look-alikes). The weights: `python -m pallet_bench_icp.fit` (see its doc).
+   Class2 look-alikes), a row of blocks in front of the face (an inner row) and the
+   pallet behind it (its inner row's places seen empty, or no return at any place of the
+   inner and back rows: a row of three things with nothing behind). The weights:
+   `python -m pallet_bench_icp.fit` (see its doc).
 """
 from __future__ import annotations
 
@@ -80,13 +83,18 @@ class ICPConfig:
     #   (AP 0.954 -> 0.963, frame accuracy 0.971 -> 0.973; sim:standard AP 0.859 -> 0.866)
     w_ahead: float = 0.5            # residual: per block beyond one with another block 0.53 m in front
     ahead_radius: float = 0.06      # ... a return this close to where that block would be counts
+    # w_inner_empty, w_no_inner, score_offset, score_scale: python -m pallet_bench_icp.fit --dataset
+    #   "pdt:../shared/datasets/pdt#train" --dataset sim:standard --dataset sim:hard --shares 2,1,1
+    #   --free w_inner_empty,w_no_inner --fit-scale --offset accuracy --cv (docs/detectors.md)
+    w_inner_empty: float = 2.73     # residual: per block whose inner-row place (0.53 m behind it) is seen empty
+    w_no_inner: float = 1.431       # residual: no return at any block place of the inner and back rows
     wide_above: float = 0.11        # block width evidence: the model's 0.10 m end blocks + 1 cm of scatter
     width_tol: float = 0.04         # ... a return is on the face line within this distance
     width_reach: float = 0.06       # ... and belongs to a block within this distance of its edges
     view_soft_deg: float = 50.0     # view angle that starts to cost
     max_view_deg: float = 75.0      # faces seen more obliquely than this are not reported
-    score_offset: float = 1.4       # logistic: residual at which the score is 0.5
-    score_scale: float = 0.5        # logistic: residual per e-fold of the odds
+    score_offset: float = 1.647     # logistic: residual at which the score is 0.5
+    score_scale: float = 0.461      # logistic: residual per e-fold of the odds
     nms_radius: float = 0.4         # faces closer than this keep only the best
 
     def __post_init__(self):
@@ -228,8 +236,11 @@ class ICPDetector:
         # a block seen obliquely shows its front and one side: up to the block's diagonal
         self._longest = np.hypot((iv[:, 1] - iv[:, 0]).max(), BLOCK_DEPTH) + cfg.block_slack
         self._reach = float(np.hypot(PALLET_LENGTH, PALLET_WIDTH / 2 + cfg.footprint_margin) + 0.1)   # ICP moves a face little
-        self._ahead_centres = FACE_800.block_intervals().mean(axis=1)     # `segments.inner_row_cost`'s probes
-        self._row_spacing = FACE_800.row_spacing
+        self._ahead_centres = centres = FACE_800.block_intervals().mean(axis=1)     # `segments.inner_row_cost`'s probes
+        spacing = FACE_800.row_spacing
+        self._ahead_offsets = (centres, np.full(len(centres), spacing))
+        # the row in front's, the inner row's and the back row's block places
+        self._row_offsets = (np.tile(centres, 3), np.repeat([spacing, -spacing, -2 * spacing], len(centres)))
         self._trig: dict = {}          # the rays of the last scanner geometry seen (not scan state)
 
     def detect(self, scan: Scan) -> list[Detection]:
@@ -289,20 +300,22 @@ class ICPDetector:
         fb_check, fb_width = face_beams_pair(beams, c2, d2, (self._check_half, cfg.samples), (self._width_half, 512))
         terms = self._check(beams, c2, d2, fb_check)
         wide = self._wide_cost(beams, c2, d2, fb_width)
-        ahead = self._ahead_cost(beams, c2, d2)
+        ahead, inner_empty, no_inner = self._row_costs(beams, c2, d2)
         # a few faces: the residual and the score as plain Python floats, `_residual`'s terms
         # in its order (the same roundings), exp numpy's
         res = []
-        for bm, om, ff, bo, ms, vw, ok, f, r, w, a in zip(*(t.tolist() for t in terms), fit.tolist(), rmse.tolist(),
-                                                          wide.tolist(), ahead.tolist()):
+        for bm, om, ff, bo, ms, vw, ok, f, r, w, a, ie, ni in zip(*(t.tolist() for t in terms), fit.tolist(),
+                                                                  rmse.tolist(), wide.tolist(), ahead.tolist(),
+                                                                  inner_empty.tolist(), no_inner.tolist()):
             q = (cfg.w_block * bm + cfg.w_missing * ms + cfg.w_open * om + cfg.w_front * ff + cfg.w_beyond * bo
                  + cfg.w_view * max(vw - cfg.view_soft_deg, 0.0) / 10.0)
             q = q if ok and math.isfinite(q) else math.inf
-            res.append(q + cfg.w_fit * (1.0 - f) + cfg.w_rmse * r / 0.01 + cfg.w_wide * w + cfg.w_ahead * a)
+            res.append(q + cfg.w_fit * (1.0 - f) + cfg.w_rmse * r / 0.01 + cfg.w_wide * w + cfg.w_ahead * a
+                       + cfg.w_inner_empty * ie + cfg.w_no_inner * ni)
         score = [1.0 / (1.0 + e) for e in np.exp([(q - cfg.score_offset) / cfg.score_scale for q in res]).tolist()]
         return np.array(score), c2, d2, dict(zip(("block_miss", "open_miss", "front", "beyond", "missing", "view", "ok"),
                                                  terms), fitness=fit, rmse=rmse, wide=wide, ahead=ahead,
-                                             residual=np.array(res))
+                                             inner_empty=inner_empty, no_inner=no_inner, residual=np.array(res))
 
     # -- proposals: pairs of block-sized clusters spaced like two blocks of the face ----------
     def _proposals(self, beams: _Beams):
@@ -541,31 +554,88 @@ class ICPDetector:
         """A row of blocks one block spacing (0.53 m) in front of the face, per block beyond
         one (`segments.inner_row_cost`): the face is then an inner 800 row of a pallet,
         e.g. of one that shows the sensor its 1200 side (PDT's Class2 look-alikes)."""
+        seen = np.add.reduce(self._probe_hits(beams, c, d, self._ahead_offsets)[0], axis=1)
+        return np.maximum(seen - 1, 0) / (len(self._ahead_centres) - 1)
+
+    def _row_costs(self, beams: _Beams, c: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per face: the `ahead` cost (`_ahead_cost`) and the two costs of the pallet behind
+        the face, all from one probe of the scan. The pallet behind: how many of its
+        blocks' places in the inner row (0.53 m behind each face block) are seen empty (no
+        return there, and most beams towards it pass beyond it: `_seen_through`; a place
+        hidden behind the face's own block is unknown and costs nothing), and 1 where none
+        of the inner and back rows' six places has a return at all. A pallet's inner
+        blocks show beside or through its face; a row of three things with nothing behind
+        it is not a pallet."""
+        if len(c) == 0:
+            return np.zeros(0), np.zeros(0), np.zeros(0)
+        hit, qx, qy = self._probe_hits(beams, c, d, self._row_offsets)
+        B = len(self._ahead_centres)
+        ahead = np.maximum(np.add.reduce(hit[:, :B], axis=1) - 1, 0) / (B - 1)
+        # the inner row's places without a return: seen through, or hidden (a few: Python)
+        face, k = np.nonzero(~hit[:, B:2 * B])
+        at = face * hit.shape[1] + k + B                    # in the probes' flat order
+        empty = [0.0] * len(c)
+        for p, seen in zip(face.tolist(), self._seen_through(beams, qx[at].tolist(), qy[at].tolist())):
+            empty[p] += seen
+        return ahead, np.array(empty), (~hit[:, B:].any(axis=1)).astype(np.float64)
+
+    def _probe_hits(self, beams: _Beams, c: np.ndarray, d: np.ndarray, offsets: tuple[np.ndarray, np.ndarray]):
+        """Whether any return lies within `ahead_radius` of each probe of each face: (P, K)
+        bool, with the probes' x and y (P * K,). `offsets` (along, towards): each probe's
+        place along the face and along its normal towards the sensor (negative: behind the
+        face), (K,) each."""
         if beams.by_x is None:          # (asked twice a scan: the points sorted once)
             beams.by_x = sort_by_x(beams.pts)
         px, py = beams.by_x
-        if len(c) == 0 or len(px) == 0:
-            return np.zeros(len(c))
+        along, towards = offsets
+        K = len(along)
+        if len(c) == 0:
+            return np.zeros((0, K), bool), np.zeros(0), np.zeros(0)
         # `segments.blocks_ahead`'s probes and test, the same numbers in fewer numpy calls:
-        # x and y of all probes in one (P, 2, B) sum, the flip towards the sensor as a
-        # signed spacing, each probe's x strip of the sorted points gathered flat
+        # x and y of all probes in one (P, 2, K) sum, the normal flipped towards the sensor,
+        # each probe's x strip of the sorted points gathered flat
         n = d[:, ::-1] * _TURN                              # (-dy, dx) ...
-        toward = n * np.where(np.add.reduce(n * c, axis=1) > 0, -self._row_spacing, self._row_spacing)[:, None]
-        q = c[:, :, None] + self._ahead_centres * d[:, :, None] + toward[:, :, None]   # ... towards the sensor
+        n *= np.where(np.add.reduce(n * c, axis=1) > 0, -1.0, 1.0)[:, None]     # ... towards the sensor
+        q = c[:, :, None] + along * d[:, :, None] + towards * n[:, :, None]
         qx, qy = q[:, 0].ravel(), q[:, 1].ravel()
+        if len(px) == 0:
+            return np.zeros((len(c), K), bool), qx, qy
         r = self.config.ahead_radius
         lo = px.searchsorted(qx - r)
         count = px.searchsorted(qx + r, side="right") - lo
         total = int(np.add.reduce(count))
         if total == 0:
-            return np.zeros(len(c))
+            return np.zeros((len(c), K), bool), qx, qy
         owner = np.arange(len(qx)).repeat(count)
         idx = np.arange(total) + (lo - (np.add.accumulate(count) - count))[owner]
         dx, dy = px[idx] - qx[owner], py[idx] - qy[owner]
         d2 = dx * dx
         d2 += dy * dy
-        seen = np.add.reduce((np.bincount(owner[d2 < r * r], minlength=len(qx)) > 0).reshape(len(c), -1), axis=1)
-        return np.maximum(seen - 1, 0) / (len(self._ahead_centres) - 1)
+        return (np.bincount(owner[d2 < r * r], minlength=len(qx)) > 0).reshape(len(c), -1), qx, qy
+
+    def _seen_through(self, beams: _Beams, qx: list[float], qy: list[float]) -> list[bool]:
+        """Whether the scanner sees through each place (qx[k], qy[k]): of the beams within
+        `ahead_radius` of its bearing, more than half end beyond it (or have no return).
+        False where no beam points there. A few places: plain Python floats, a slice of the
+        ranges each."""
+        r, n, inc, ranges = self.config.ahead_radius, beams.n, beams.inc, beams.ranges
+        out = []
+        for x, y in zip(qx, qy):
+            rq = math.hypot(x, y)
+            a = math.atan2(y, x) - beams.angle_min          # `segments.beam_offsets`
+            if beams.full_circle:
+                a %= 2 * math.pi
+            mid, half = a / inc, math.asin(min(r / rq, 1.0)) / inc
+            i0, i1 = math.floor(mid - half), math.ceil(mid + half)
+            if beams.full_circle:                           # the window goes on across the seam
+                seen = ranges.take(range(i0, i1 + 1), mode="wrap").tolist()
+            else:                                           # (a window outside the field of view: no beam)
+                lo, hi = max(i0, 0), min(i1 + 1, n)
+                seen = ranges[lo:hi].tolist() if hi > lo else []
+            far = rq + r
+            through = sum(1 for v in seen if not v < far)   # NaN (no return) passes
+            out.append(2 * through > len(seen) > 0)
+        return out
 
     def _residual(self, beams, c, d, block_miss, open_miss, front_frac, beyond_on, missing, view, ok):
         cfg = self.config
