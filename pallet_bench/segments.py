@@ -523,3 +523,16 @@ def _block_centres(model: FaceModel) -> np.ndarray:
     centres = model.block_intervals().mean(axis=1)
     centres.flags.writeable = False
     return centres
+
+
+def front_view_deg(c: np.ndarray, d: np.ndarray, spacing: float) -> np.ndarray:
+    """View angles (K,) in degrees (between the ray to the centre and the face normal) of
+    the faces `spacing` in front of K faces (centres c (K, 2), unit directions d (K, 2)),
+    moved along their normals towards the sensor: the front row of a pallet whose inner
+    row is the face given."""
+    cx, cy, dx, dy = c[:, 0], c[:, 1], d[:, 0], d[:, 1]
+    cn = dx * cy - dy * cx                       # n . c for the normal n = (-dy, dx)
+    m = np.where(cn > 0, -spacing, spacing)      # spacing times the sign turning n to the sensor
+    # the face in front: c + m n, at -|n . c| + spacing along the normal towards the sensor
+    cos = (np.abs(cn) - spacing) / np.hypot(cx - m * dy, cy + m * dx)
+    return np.degrees(np.arccos(np.minimum(cos, 1.0)))

@@ -61,13 +61,14 @@ def clutter_scene() -> World:
     return w
 
 
-def side_on_pallet(yaw: float, seed: int, x0: float = 1.6):
-    """Nine blocks of a pallet showing the sensor its 1200 side (face line about x = x0),
-    turned by `yaw` about its centre: its 800 rows run away from the sensor, and seen
-    obliquely an inner one looks like a face."""
+def side_on_pallet(yaw: float, seed: int, x0: float = 1.6, y0: float = 0.0):
+    """Nine blocks of a pallet showing the sensor its 1200 side (face line about x = x0,
+    centred on y = y0), turned by `yaw` about its centre: its 800 rows run away from the
+    sensor, and seen obliquely an inner one looks like a face. Moved aside (y0), its outer
+    800 row is seen nearly edge-on and the inner rows behind it less so (PDT Class2 Scan150)."""
     w = room()
     rot = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
-    mid = np.array([x0 + 0.4, 0.0])
+    mid = np.array([x0 + 0.4, y0])
     for lo8, hi8 in FACE_800.block_intervals():          # along x: the 800 side
         for lo12, hi12 in FACE_1200.block_intervals():   # along y: the 1200 side
             p = rot @ np.array([(lo8 + hi8) / 2, (lo12 + hi12) / 2]) + mid

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from detector_scenes import face_pose, room, scan_of, side_on_pallet
+from detector_scenes import face_pose, pallet_scene, room, scan_of, side_on_pallet
 from pallet_bench.pallet import FACE_800, block_rectangles, pallet_body_frame
 from pallet_bench.plugins import load_detector
 from pallet_bench.segments import block_runs
@@ -342,3 +342,26 @@ def test_fit_scale_and_accuracy_offset():
     settings = {k: 0.0 for k in WEIGHTS} | {"w_inner_empty": 1.0}
     offset = accuracy_offset(frames, weights_of(settings))
     assert 2.0 <= offset < 2.5 or 3.0 <= offset < 4.0
+
+
+def test_inner_view_drops_an_inner_row_behind_an_edge_on_row():
+    """`inner_view` (the rule `lines` has): an inner 800 row of a pallet showing its 1200
+    side, whose outer row in front of it is seen beyond max_view_deg, is not reported.
+    With `w_ahead` off, so that the rule alone decides, the same scenes give faces."""
+    _, gated = load_detector("icp", {"w_ahead": 0.0})
+    _, blind = load_detector("icp", {"w_ahead": 0.0, "inner_view": "false"})
+    for seed in range(3):
+        scan = side_on_pallet(0.2, seed, 2.0, 1.3)
+        assert max((d.score for d in gated.detect(scan)), default=0.0) < 1e-3, seed
+        assert max((d.score for d in blind.detect(scan)), default=0.0) > 0.03, seed
+
+
+@pytest.mark.parametrize("bearing", [-20.0, 20.0])
+def test_inner_view_keeps_oblique_faces(bearing):
+    """A pallet face seen at 60 deg (nothing ahead of it) is reported the same either way."""
+    _, det = load_detector("icp")
+    _, blind = load_detector("icp", {"inner_view": "false"})
+    for seed in range(3):
+        scan = scan_of(pallet_scene(face_pose(2.5, bearing, 60.0)), seed=seed)
+        found = det.detect(scan)
+        assert found == blind.detect(scan) and found

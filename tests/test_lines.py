@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from detector_scenes import clutter_scene, face_pose, pallet_scene, room, scan_of, side_on_pallet
-from pallet_bench.pallet import BLOCK_DEPTH, FACE_800, FACE_1200, PALLET_LENGTH
+from pallet_bench.pallet import BLOCK_DEPTH, FACE_800, PALLET_LENGTH
 from pallet_bench.plugins import load_detector
-from pallet_bench_lines.detector import FEATURES, MIN_SCORE, _Beams, block_widths, front_view_deg
+from pallet_bench.segments import front_view_deg
+from pallet_bench_lines.detector import FEATURES, MIN_SCORE, _Beams, block_widths
 
 WIDTHS = FEATURES.index("widths")
 ROWS = (0.0, (PALLET_LENGTH - BLOCK_DEPTH) / 2, PALLET_LENGTH - BLOCK_DEPTH)   # block rows behind the face
@@ -116,18 +117,6 @@ def test_inner_rows_of_a_side_on_pallet_are_not_faces():
 
 
 
-def side_pallet_off_axis(x0: float, y0: float, yaw: float, seed: int):
-    """`side_on_pallet` moved `y0` to the side: its outer 800 row is seen nearly edge-on
-    (beyond max_view_deg), the inner rows behind it less obliquely (PDT Class2 Scan150)."""
-    w = room()
-    rot = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
-    for lo8, hi8 in FACE_800.block_intervals():
-        for lo12, hi12 in FACE_1200.block_intervals():
-            p = rot @ np.array([(lo8 + hi8) / 2, (lo12 + hi12) / 2]) + [x0 + 0.4, y0]
-            w.add_box(p[0], p[1], hi8 - lo8, hi12 - lo12, yaw)
-    return scan_of(w, seed=seed)
-
-
 def test_front_view_deg():
     """The view angle of the face one row in front of a face, towards the sensor."""
     c, d = np.array([[2.0, 0.0], [2.0, 0.0]]), np.array([[0.0, 1.0], [0.0, -1.0]])   # head-on, either direction
@@ -147,7 +136,7 @@ def test_inner_rows_behind_an_edge_on_row_are_not_reported():
     rule the same scenes give faces."""
     _, det = load_detector("lines")
     _, blind = load_detector("lines", {"inner_view": "false"})
-    scans = [side_pallet_off_axis(x0, y0, yaw, seed) for x0, y0, yaw in ((1.6, 1.0, 0.2), (2.0, 1.3, 0.2), (1.6, 0.6, -0.3))
+    scans = [side_on_pallet(yaw, seed, x0, y0) for x0, y0, yaw in ((1.6, 1.0, 0.2), (2.0, 1.3, 0.2), (1.6, 0.6, -0.3))
              for seed in range(3)]
     assert all(max((d.score for d in det.detect(s)), default=0.0) < 0.05 for s in scans)
     assert sum(max((d.score for d in blind.detect(s)), default=0.0) > 0.1 for s in scans) >= 6

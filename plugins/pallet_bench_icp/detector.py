@@ -34,8 +34,8 @@ from pallet_bench.errors import require
 from pallet_bench.pallet import BLOCK_DEPTH, FACE_800, PALLET_LENGTH, PALLET_WIDTH, block_rectangles
 from pallet_bench.scan import Scan
 from pallet_bench.segments import (FaceBeams, beam_offsets, beam_terms, block_pair_proposals, block_runs,
-                                   breakpoint_array, face_beams, face_regions, is_full_circle, keep_apart, roll_seam,
-                                   sort_by_x)
+                                   breakpoint_array, face_beams, face_regions, front_view_deg, is_full_circle, keep_apart,
+                                   roll_seam, sort_by_x)
 
 DEFAULT_THRESHOLD = 0.5
 BEYOND = 0.05            # metres beyond each end of the face that the beam check looks at
@@ -93,6 +93,7 @@ class ICPConfig:
     width_reach: float = 0.06       # ... and belongs to a block within this distance of its edges
     view_soft_deg: float = 50.0     # view angle that starts to cost
     max_view_deg: float = 75.0      # faces seen more obliquely than this are not reported
+    inner_view: bool = True         # a face with a row ahead is reported only if that row is seen within max_view_deg
     score_offset: float = 1.647     # logistic: residual at which the score is 0.5
     score_scale: float = 0.461      # logistic: residual per e-fold of the odds
     nms_radius: float = 0.4         # faces closer than this keep only the best
@@ -301,15 +302,22 @@ class ICPDetector:
         terms = self._check(beams, c2, d2, fb_check)
         wide = self._wide_cost(beams, c2, d2, fb_width)
         ahead, inner_empty, no_inner = self._row_costs(beams, c2, d2)
+        ok_front = np.ones(len(c2), bool)
+        if cfg.inner_view and (ahead > 0).any():
+            # a face with a row of blocks in front of it is an inner row: its pallet's face is
+            # that row, so it is reported only where that face could be (`lines`' rule; PDT's
+            # Class2 pallets showing their 1200 side put the outer row at 70-82 deg)
+            ok_front = ~((ahead > 0) & (front_view_deg(c2, d2, FACE_800.row_spacing) > cfg.max_view_deg))
         # a few faces: the residual and the score as plain Python floats, `_residual`'s terms
         # in its order (the same roundings), exp numpy's
         res = []
-        for bm, om, ff, bo, ms, vw, ok, f, r, w, a, ie, ni in zip(*(t.tolist() for t in terms), fit.tolist(),
-                                                                  rmse.tolist(), wide.tolist(), ahead.tolist(),
-                                                                  inner_empty.tolist(), no_inner.tolist()):
+        for bm, om, ff, bo, ms, vw, ok, f, r, w, a, ie, ni, of in zip(*(t.tolist() for t in terms), fit.tolist(),
+                                                                      rmse.tolist(), wide.tolist(), ahead.tolist(),
+                                                                      inner_empty.tolist(), no_inner.tolist(),
+                                                                      ok_front.tolist()):
             q = (cfg.w_block * bm + cfg.w_missing * ms + cfg.w_open * om + cfg.w_front * ff + cfg.w_beyond * bo
                  + cfg.w_view * max(vw - cfg.view_soft_deg, 0.0) / 10.0)
-            q = q if ok and math.isfinite(q) else math.inf
+            q = q if ok and of and math.isfinite(q) else math.inf
             res.append(q + cfg.w_fit * (1.0 - f) + cfg.w_rmse * r / 0.01 + cfg.w_wide * w + cfg.w_ahead * a
                        + cfg.w_inner_empty * ie + cfg.w_no_inner * ni)
         score = [1.0 / (1.0 + e) for e in np.exp([(q - cfg.score_offset) / cfg.score_scale for q in res]).tolist()]
