@@ -363,5 +363,8 @@ def test_inner_view_keeps_oblique_faces(bearing):
     _, blind = load_detector("icp", {"inner_view": "false"})
     for seed in range(3):
         scan = scan_of(pallet_scene(face_pose(2.5, bearing, 60.0)), seed=seed)
-        found = det.detect(scan)
-        assert found == blind.detect(scan) and found
+        found, other = det.detect(scan), blind.detect(scan)
+        # (open3d's ICP may differ in the last bits between calls: compare to 1e-9)
+        assert found and len(found) == len(other)
+        for a, b in zip(found, other):
+            assert (a.score, a.x, a.y, a.yaw) == pytest.approx((b.score, b.x, b.y, b.yaw), abs=1e-9)
