@@ -111,4 +111,5 @@ def _truncate_truth(t: GroundTruth, n: int) -> GroundTruth:
     return GroundTruth(pallets=t.pallets,
                        sensor_poses=None if t.sensor_poses is None else t.sensor_poses[:n],
                        visible=None if t.visible is None else t.visible[:n],
-                       pallet_count=t.pallet_count)
+                       pallet_count=t.pallet_count,
+                       partly_visible=None if t.partly_visible is None else t.partly_visible[:n])

@@ -121,7 +121,10 @@ class GroundTruth:
       pallet" (real negatives); None means the poses are unknown.
     - `sensor_poses` (T, 3): the sensor pose in that world frame per frame (None: unknown;
       for single-pose data such as PDT Class1 the world frame *is* the sensor frame).
-    - `visible` (T, P) bool: the face was visible in that frame.
+    - `visible` (T, P) bool: the face was visible in that frame (what evaluation requires).
+    - `partly_visible` (T, P) bool: some of the face was seen (the simulator: 5 or more
+      beams on it, a block possibly hidden); a superset of `visible`. Training takes these
+      faces as pallets (`in_sensor_frame(t, partly=True)`); None: the same as `visible`.
     - `pallet_count`: how many pallets there are when their poses are unknown (the PDT
       trajectories: 1); None when not even that is known.
     """
@@ -130,6 +133,7 @@ class GroundTruth:
     sensor_poses: np.ndarray | None = None
     visible: np.ndarray | None = None
     pallet_count: int | None = None
+    partly_visible: np.ndarray | None = None
 
     @classmethod
     def unknown(cls) -> "GroundTruth":
@@ -151,14 +155,22 @@ class GroundTruth:
     def count(self) -> int | None:
         return int(self.pallets.shape[0]) if self.pallets is not None else self.pallet_count
 
-    def in_sensor_frame(self, t: int, visible_only: bool = True) -> np.ndarray | None:
-        """(K, 3) pallet face poses in the sensor frame of frame t (visible ones by default);
-        None when poses are unknown."""
+    def seen(self, t: int) -> np.ndarray | None:
+        """(P,) bool: the faces visible or partly visible in frame t (None: no visibility)."""
+        if self.visible is None:
+            return None
+        if self.partly_visible is None:
+            return np.asarray(self.visible[t], bool)
+        return np.asarray(self.visible[t], bool) | np.asarray(self.partly_visible[t], bool)
+
+    def in_sensor_frame(self, t: int, visible_only: bool = True, partly: bool = False) -> np.ndarray | None:
+        """(K, 3) pallet face poses in the sensor frame of frame t (visible ones by default;
+        `partly`: the partly visible ones too); None when poses are unknown."""
         if self.pallets is None:
             return None
         pallets = self.pallets
         if visible_only and self.visible is not None:
-            pallets = pallets[self.visible[t]]
+            pallets = pallets[self.seen(t) if partly else self.visible[t]]
         if self.sensor_poses is None:
             return pallets.copy()
         return relative(np.broadcast_to(self.sensor_poses[t], pallets.shape), pallets)
@@ -225,5 +237,6 @@ def average_frames(seq: ScanSequence, k: int) -> ScanSequence:
         sensor_poses=None if t.sensor_poses is None else t.sensor_poses[idx],
         visible=None if t.visible is None else t.visible[idx],
         pallet_count=t.pallet_count,
+        partly_visible=None if t.partly_visible is None else t.partly_visible[idx],
     )
     return ScanSequence(seq.name, out, truth, dict(seq.meta, averaged=k))

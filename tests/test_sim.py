@@ -75,6 +75,9 @@ def test_a_face_with_one_block_hidden_is_present_but_not_visible():
     outer, middle, shadowed = seq.meta["block_beams"][0, 0]
     assert shadowed == 0 and middle >= 10 and outer >= 7   # two blocks and an opening still in the scan
     assert not seq.truth.visible[0, 0]
+    # ...but partly visible: training takes it as a pallet, evaluation does not require it
+    assert seq.truth.partly_visible[0, 0] and seq.truth.seen(0)[0]
+    assert seq.truth.in_sensor_frame(0).shape == (0, 3) and seq.truth.in_sensor_frame(0, partly=True).shape == (1, 3)
     seq = _render(world, np.array([0.0, -0.6, 0.0]))       # stepped aside: the post no longer covers it
     assert seq.meta["block_beams"][0, 0].min() >= MIN_BLOCK_BEAMS and seq.truth.visible[0, 0]
 
@@ -237,3 +240,20 @@ def test_sequence_odometry_is_in_the_scans():
     assert seq.has_odometry
     odom = np.stack([s.odom for s in seq.scans])
     assert odom[-1, 0] == pytest.approx(3.0, abs=0.3) and not np.allclose(odom[:, 1], 0.0)
+
+
+def test_partly_visible_survives_the_npz_format_and_frame_averaging(tmp_path):
+    from pallet_bench.scan import average_frames
+    from pallet_bench.sources.npz import read_sequence, write_sequence
+
+    world = _pallet_world()
+    world.add_box(2.0, 0.35 * 2.0 / 3.0, 0.1, 0.1, 0.0)             # one block hidden
+    poses = np.array([[0.0, 0.0, 0.0], [0.0, -0.6, 0.0], [0.0, 0.0, 0.0], [0.0, -0.6, 0.0]])
+    seq = _render(world, poses)
+    assert list(seq.truth.visible[:, 0]) == [False, True, False, True]
+    assert seq.truth.partly_visible[:, 0].all()
+    back = read_sequence(write_sequence(tmp_path / "s.npz", seq))
+    assert np.array_equal(back.truth.partly_visible, seq.truth.partly_visible)
+    assert np.array_equal(back.truth.visible, seq.truth.visible)
+    two = average_frames(seq, 2)
+    assert list(two.truth.visible[:, 0]) == [True, True] and two.truth.partly_visible.shape == (2, 1)

@@ -19,6 +19,10 @@ from .world import World
 # against it (docs/simulator.md). Head-on at 0.25 deg the 100 mm outer block gets ~7
 # beams at 3 m and ~4 at 6 m.
 MIN_BLOCK_BEAMS = 3
+# ... and partly visible from this many beams on it in all (a block may be hidden): what
+# training takes as a pallet (the visibility rule before the seventh stop, so the shipped
+# fits and weights reproduce), never what evaluation requires.
+MIN_FACE_BEAMS = 5
 
 # Poses and odometry are rounded to 1e-9 (m, rad): libm's last bit may differ between
 # CPUs, and rounding keeps that from reaching the bytes of a written suite.
@@ -68,18 +72,21 @@ def render(name: str, world: World, poses: np.ndarray, sensor: SensorModel, rng_
     odom = np.round(odometry.run(poses, rng_odom), DECIMALS) if odometry is not None else None
     pallets = np.round(world.pallet_poses, DECIMALS)
     visible = np.zeros((T, pallets.shape[0]), bool)
+    partly = np.zeros((T, pallets.shape[0]), bool)
     block_beams = np.zeros((T, pallets.shape[0], 3), np.int64)
     scans = []
     for t in range(T):
         dist, cosi, counts, hit = cast_frame(world, poses[t], float(stamps[t] - t0), sensor)
         block_beams[t] = counts
-        visible[t] = face_visible(counts) & face_in_view(poses[t], pallets, sensor)
+        in_view = face_in_view(poses[t], pallets, sensor)
+        visible[t] = face_visible(counts) & in_view
+        partly[t] = (counts.sum(axis=1) >= MIN_FACE_BEAMS) & in_view
         ranges = sensor.measure(dist, cosi, rng_sensor)
         scans.append(Scan.create(ranges, sensor.angle_min, sensor.angle_increment, float(stamps[t]),
                                  range_min=sensor.range_min, range_max=sensor.range_max,
                                  odom=None if odom is None else odom[t]))
     truth = GroundTruth(pallets=pallets, sensor_poses=np.asarray(poses, np.float64), visible=visible,
-                        pallet_count=int(pallets.shape[0]))
+                        pallet_count=int(pallets.shape[0]), partly_visible=partly)
     m = dict(meta or {})
     m["block_beams"] = block_beams
     m["face_beams"] = block_beams.sum(axis=2)

@@ -21,7 +21,7 @@ from .base import Source, span_problem
 
 REQUIRED = ("ranges", "angle_min", "angle_increment", "stamps")
 OPTIONAL = ("range_min", "range_max", "intensities", "odom", "gt_sensor_pose", "gt_pallets",
-            "gt_visible", "gt_pallet_count", "flags")
+            "gt_visible", "gt_partly_visible", "gt_pallet_count", "flags")
 
 
 def sequence_to_arrays(seq: ScanSequence) -> dict[str, np.ndarray]:
@@ -56,6 +56,8 @@ def sequence_to_arrays(seq: ScanSequence) -> dict[str, np.ndarray]:
         a["gt_sensor_pose"] = np.asarray(t.sensor_poses, np.float64)
     if t.visible is not None:
         a["gt_visible"] = np.asarray(t.visible, bool)
+    if t.partly_visible is not None and t.visible is not None:
+        a["gt_partly_visible"] = np.asarray(t.partly_visible, bool)
     return a
 
 
@@ -170,6 +172,11 @@ def read_sequence(path: str | os.PathLike) -> ScanSequence:
         truth.visible = _check(path, "gt_visible", arrays["gt_visible"], "b", (T, truth.pallets.shape[0]))
     elif truth.pallets is not None and truth.pallets.shape[0]:
         truth.visible = np.ones((T, truth.pallets.shape[0]), bool)
+    if "gt_partly_visible" in arrays:
+        if truth.pallets is None or "gt_visible" not in arrays:
+            raise _fail(path, "array 'gt_partly_visible' without 'gt_pallets' and 'gt_visible'")
+        truth.partly_visible = _check(path, "gt_partly_visible", arrays["gt_partly_visible"], "b",
+                                      (T, truth.pallets.shape[0]))
     scans = [Scan.create(ranges[t], amin, ainc, float(stamps[t]), range_min=rmin, range_max=rmax,
                          intensities=None if inten is None else inten[t],
                          flags=None if flags is None else flags[t],

@@ -533,7 +533,7 @@ def _row(a: np.ndarray, i: int) -> list[float]:
 
 def _copy_truth(t: GroundTruth) -> GroundTruth:
     cp = (lambda a: None if a is None else np.array(a, copy=True))
-    return GroundTruth(cp(t.pallets), cp(t.sensor_poses), cp(t.visible), t.pallet_count)
+    return GroundTruth(cp(t.pallets), cp(t.sensor_poses), cp(t.visible), t.pallet_count, cp(t.partly_visible))
 
 
 def _describe_grid(g: Grid) -> dict:

@@ -42,7 +42,7 @@ def load_frames(text: str, seed: int = 0) -> tuple[list[Frame], dict]:
             if seq.truth.pallets is None:
                 continue
             for t, scan in enumerate(seq.scans):
-                faces = seq.truth.in_sensor_frame(t)
+                faces = seq.truth.in_sensor_frame(t, partly=True)   # a partly seen face is a pallet too
                 frames.append(Frame(scan.points(), np.asarray(faces, float).reshape(-1, 3), f"{spec}|{seq.name}"))
                 incs.append(scan.angle_increment)
                 fovs.append(scan.fov)

@@ -91,8 +91,11 @@ def collect(dataset: str, settings: dict, near: float = 0.15) -> list[Frame]:
             truth, _, has = frame_truth(seq, k)
             hidden = None
             if gt.pallets is not None and gt.visible is not None and gt.pallets.shape[0]:
+                # a partly seen face is a pallet too (the simulator's `partly_visible`)
+                truth = gt.in_sensor_frame(k, partly=True)
+                has = bool(truth.shape[0])
                 every = gt.in_sensor_frame(k, visible_only=False)
-                hidden = np.concatenate([every[~np.asarray(gt.visible[k], bool), :2], back_faces_facing(every)])
+                hidden = np.concatenate([every[~gt.seen(k), :2], back_faces_facing(every)])
             with np.errstate(all="ignore"):
                 found = det._faces(_Beams(scan, cfg.max_range))
             P, c, d = np.zeros((0, len(PARTS))), np.zeros((0, 2)), np.zeros((0, 2))

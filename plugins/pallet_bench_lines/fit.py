@@ -39,7 +39,7 @@ def collect(dataset: str, settings: dict, near: float = 0.1):
         if not seq.truth.poses_known:
             continue
         for k, scan in enumerate(seq.scans):
-            gt = seq.truth.in_sensor_frame(k)
+            gt = seq.truth.in_sensor_frame(k, partly=True)     # a partly seen face is a pallet too
             with np.errstate(all="ignore"):
                 beams = _Beams(scan, cfg.max_range).cluster(cfg.jump_min, cfg.jump_ratio)
                 for model in det._models:
