@@ -2,13 +2,14 @@
 (bit for bit: the references below are the straightforward NumPy expressions)."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
 
 from pallet_bench import Detection
-from pallet_bench.tracking import Tracker, TrackerConfig
-from pallet_bench.tracking import kalman
+from pallet_bench.tracking import Tracker, TrackerConfig, kalman
 from pallet_bench.tracking.association import assign, nms, nms_rows, spread_apart
 from pallet_bench.tracking.decision import PaperRule, SPRTRule
 
@@ -449,3 +450,167 @@ def test_face_gate_ring_flag_is_a_python_bool():
     for z, ring in ((np.array([[2.0], [0.5], [3.1]]), False), (np.array([[2.6], [0.5], [3.1]]), True)):
         in_ring = tr._face_gate_terms(s, z)[4]
         assert type(in_ring) is bool and in_ring is ring
+
+
+# -- the small-frame path (`Tracker._step_small`, Python floats) against the vector path --
+
+def _world_stream(seed, frames=260, fixed=True):
+    """Frames (detections in the sensor frame, stamp, sensor pose or None) of a vehicle
+    driving and turning past static pallets seen for a while each (births, misses,
+    timeouts), one pallet carried at 0.5 m/s, two crossing each other, low-scored
+    clutter (rejections), a face's block row 0.53 m behind it (the footprint rule),
+    near-duplicates (NMS), detections without yaw (None and NaN), a repeated stamp
+    (dt 0), a gap (every track expires), and now and then more detections than the
+    small path takes."""
+    rng = np.random.default_rng(seed)
+    k_static = int(rng.integers(1, 4))
+    static = np.column_stack([rng.uniform(2, 12, k_static), rng.uniform(-4, 4, k_static),
+                              rng.uniform(-np.pi, np.pi, k_static)])
+    spans = [(a, a + int(rng.integers(20, 120))) for a in rng.integers(0, frames, k_static).tolist()]
+    out, stamp = [], 0.0
+    for k in range(frames):
+        stamp += 0.0 if k % 97 == 50 else (0.9 if k == frames // 2 else 1 / 16)
+        pose = np.array([0.03 * k, 0.01 * k, 0.004 * k])
+        world = [tuple(p) for p, (a, b) in zip(static, spans) if a <= k <= b and rng.random() < 0.85]
+        if 40 <= k < 120:   # carried: 0.5 m/s along x
+            world.append((3.0 + 0.5 * (k - 40) / 16, 1.0, 0.3))
+        if 140 <= k < 200:   # two pallets crossing (y from -2 to 2 and back)
+            u = (k - 140) / 60
+            world += [(6.0, -2.0 + 4.0 * u, 1.2), (6.3, 2.0 - 4.0 * u, -1.9)]
+        dets = []
+        co, si = np.cos(pose[2]), np.sin(pose[2])
+        for x, y, yaw in world:
+            dx, dy = x - pose[0], y - pose[1]
+            lx, ly = co * dx + si * dy + rng.normal(0, 0.03), -si * dx + co * dy + rng.normal(0, 0.03)
+            lyaw = float(kalman.wrap(yaw - pose[2] + rng.normal(0, 0.05)))
+            r = rng.random()
+            yv = None if r < 0.08 else (float("nan") if r < 0.12 else lyaw)
+            dets.append(Detection(float(rng.uniform(0.55, 0.99)), float(lx), float(ly), yv))
+            if rng.random() < 0.1:   # the block row behind the face
+                nx, ny = np.cos(lyaw), np.sin(lyaw)
+                dets.append(Detection(float(rng.uniform(0.5, 0.9)), float(lx - 0.53 * nx), float(ly - 0.53 * ny), lyaw))
+            if rng.random() < 0.05:  # a near-duplicate
+                dets.append(Detection(float(rng.uniform(0.3, 0.9)), float(lx + 0.1), float(ly), lyaw))
+        for _ in range(int(rng.poisson(0.1))):   # clutter
+            dets.append(Detection(float(rng.uniform(0.01, 0.45)), float(rng.uniform(1, 10)),
+                                  float(rng.uniform(-5, 5)), float(rng.uniform(-3, 3))))
+        rng.shuffle(dets)
+        out.append((dets, stamp, pose if fixed else None))
+    return out
+
+
+def _trace(tracker, frames):
+    """Everything a user can read from a tracker over the stream, exactly (reprs of floats)."""
+    seen = []
+    for dets, stamp, pose in frames:
+        alive = tracker.step(dets, stamp, pose)
+        seen.append(repr((tracker.snapshots(), [t.id for t in tracker.newly_confirmed],
+                          [(t.id, t.state, t.x, t.y, t.yaw, t.confidence, t.reads, t.last_read_stamp) for t in alive])))
+        seen.append(tracker._s.tobytes())
+    seen.append(repr([(t.to_json(), t.confirmed_stamp, t.last_stamp, t.confidence, t.history, tuple(t.pose_fixed))
+                      for t in tracker.all_tracks()]))
+    return seen
+
+
+_SMALL_CONFIGS = [{}, {"confirmed_first": True}, {"slide_std": 0.0}, {"gate_across": 0.4},
+                  {"same_pallet_depth": 0.0}, {"min_score": 0.3, "min_reads_inclusive": False},
+                  {"window": 9, "min_reads": 4}, {"nms_overlap": 1.0, "history_frames": 20}]
+
+
+@pytest.mark.parametrize("decision", ["paper", "sprt"])
+@pytest.mark.parametrize("fixed", [True, False])
+def test_small_path_tracks_exactly_as_the_vector_path(decision, fixed, monkeypatch):
+    """The same streams through the vector path (small_max 0), the default (small frames
+    in floats) and the small path wherever it can: identical snapshots, confirmations,
+    track values, filter arrays, histories and final tracks, bit for bit."""
+    import pallet_bench.tracking.tracker as tracker_module
+
+    paths = {"small": 0, "vector": 0}   # frames of the default tracker (small_max 4) by path
+    real_small, real_vector = tracker_module.Tracker._step_small, tracker_module.Tracker._measurements
+
+    def small(self, *a):
+        out = real_small(self, *a)
+        paths["small"] += self.small_max == 4 and out is not None
+        return out
+
+    def vector(self, *a):
+        paths["vector"] += self.small_max == 4
+        return real_vector(self, *a)
+
+    monkeypatch.setattr(tracker_module.Tracker, "_step_small", small)
+    monkeypatch.setattr(tracker_module.Tracker, "_measurements", vector)
+    for seed, extra in enumerate(_SMALL_CONFIGS):
+        frames = _world_stream(seed, fixed=fixed)
+        cfg = TrackerConfig(decision=decision, **extra)
+        traces = []
+        for small_max in (0, 4, 64):
+            tr = Tracker(cfg)
+            tr.small_max = small_max
+            traces.append(_trace(tr, frames))
+        assert traces[1] == traces[0], (seed, extra)
+        assert traces[2] == traces[0], (seed, extra)
+    # the default tracker switched between the paths along the streams
+    assert paths["small"] > 1200 and paths["vector"] > 20, paths
+
+
+def test_small_path_falls_back_on_values_numpy_converts():
+    """NaN positions or scores, and values struct cannot pack, go to the vector path,
+    which then gives what it always gave (the same tracks as without the small path)."""
+    frames = [[Detection(0.9, 2.0, 0.5, 0.1)], [Detection(0.9, float("nan"), 0.5, 0.1)],
+              [Detection(float("nan"), 2.0, 0.5, 0.1), Detection(0.9, 2.0, 0.5, None)],
+              [Detection(0.9, np.float32(2.0), 0.5, 0.1)], [Detection(0.9, "2.0", 0.5, 0.1)], []]
+    traces = []
+    for small_max in (0, 4):
+        tr = Tracker(TrackerConfig())
+        tr.small_max = small_max
+        traces.append(_trace(tr, [(d, 0.25 * k, None) for k, d in enumerate(frames)]))
+    assert traces[0] == traces[1]
+    tr = Tracker(TrackerConfig())
+    assert tr._small_measurements(frames[1]) is None and tr._small_measurements(frames[4]) is None
+
+
+def test_nms_values_is_nms_rows():
+    from pallet_bench.tracking.association import nms_values
+
+    rng = np.random.default_rng(21)
+    for trial in range(3000):
+        m = int(rng.integers(1, 9))
+        xy = rng.uniform(-1, 1, (2, m)) * (0.3 if trial % 2 else 2.0)
+        scores = np.round(rng.uniform(0, 1, m), 1 if trial % 3 == 0 else 6)   # ties sometimes
+        got = nms_values(xy[0].tolist(), xy[1].tolist(), scores.tolist(), 0.35)
+        want = nms_rows(xy, scores, 0.35)
+        assert (got is None) == (want is None) and (got is None or got == want.tolist()), trial
+
+
+def test_small_path_float_functions_are_numpys():
+    """What the small path assumes of this machine's NumPy: float64 cos and sin are the
+    math module's, remainder is Python's %, the clip is maximum then minimum, a row of
+    fewer than 8 values sums left to right; and the lists the rules give are their
+    arrays' values."""
+    rng = np.random.default_rng(22)
+    a = np.concatenate([rng.uniform(-10, 10, 20000), [0.0, -0.0, np.pi, -np.pi, 2 * np.pi, 1e-300, -1e-300]])
+    assert np.cos(a).tolist() == [math.cos(v) for v in a.tolist()]
+    assert np.sin(a).tolist() == [math.sin(v) for v in a.tolist()]
+    w = a.copy()
+    kalman.wrap_in_place(w)
+    assert repr(w.tolist()) == repr([(v + math.pi) % (2 * math.pi) - math.pi for v in a.tolist()])
+    for window in range(1, 8):
+        ring = rng.uniform(0, 1, (50, window))
+        sums = []
+        for row in ring.tolist():
+            total = 0.0
+            for v in row:
+                total += v
+            sums.append(total)
+        assert ring.sum(axis=-1).tolist() == sums
+    rule = SPRTRule(0.01, 0.01, 0.9, 0.8, 0.02, 4.0, 3.0)
+    s = np.concatenate([rng.uniform(-0.2, 1.2, 3000), [0.02, 0.98, 0.0, 1.0]])
+    assert rule.read_llr_values(s.tolist()) == rule.read_llr(s).tolist()
+    assert [rule.read_llr_values([v])[0] for v in s[:50].tolist()] == rule.read_llr(s[:50]).tolist()
+    rule.add(s[:40])
+    rule.llr[:3] = [np.nan, 800.0, -800.0]
+    assert repr([rule.confidence_of(i) for i in range(40)]) == repr([float(rule.confidence(i)) for i in range(40)])
+    paper = PaperRule(6, 10, 0.6, 0.35)
+    paper.add(s[:10])
+    paper.observe(np.arange(0, 10, 2), s[10:15], np.arange(1, 10, 2))
+    assert [paper.confidence_of(i) for i in range(10)] == [float(paper.confidence(i)) for i in range(10)]

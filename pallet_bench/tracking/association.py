@@ -77,9 +77,13 @@ def spread_apart(v: np.ndarray, radius: float) -> bool:
 
     In Python floats: at ~20 values a sort and a loop cost less than half the five NumPy
     calls of the same test (the same doubles, the same IEEE subtraction)."""
+    return spread_apart_values(v.tolist(), radius)
+
+
+def spread_apart_values(u: list, radius: float) -> bool:
+    """`spread_apart` of the values u (a list of floats; sorted in place)."""
     if radius <= 0:
         return False
-    u = v.tolist()
     if not u:
         return True             # no two points at all (as before the Python-float loop)
     u.sort()
@@ -89,6 +93,30 @@ def spread_apart(v: np.ndarray, radius: float) -> bool:
             return False
         prev = x
     return True
+
+
+def nms_values(xs: list, ys: list, scores: list, radius: float) -> list | None:
+    """`nms_rows` of the points (xs[j], ys[j]) in Python floats (the tracker's path for a
+    few detections): the indices kept, best score first, or None when it keeps them all.
+    The same float operations as `nms_rows` (dx^2 + dy^2 < radius^2 per pair); scores
+    must not be NaN (the order of a sort with NaN keys differs from np.argsort's)."""
+    m = len(xs)
+    if m <= 1:
+        return None
+    r2 = radius * radius
+    close = [[(xi - xj) * (xi - xj) + (yi - yj) * (yi - yj) < r2 for xj, yj in zip(xs, ys)]
+             for xi, yi in zip(xs, ys)]
+    if sum(map(sum, close)) == m:   # only the diagonal
+        return None
+    order = sorted(range(m), key=lambda j: -scores[j])   # stable, as argsort(kind="stable")
+    alive = [True] * m
+    keep = []
+    for i in order:
+        if alive[i]:
+            keep.append(i)
+            row = close[i]
+            alive = [a and not row[j] for j, a in enumerate(alive)]
+    return keep
 
 
 @lru_cache(maxsize=64)

@@ -39,6 +39,7 @@ _ONE_READ = np.array(1, np.int64)
 # and the ufuncs as globals (a numpy module attribute costs some 20 ns more at every use)
 _add, _subtract, _multiply, _remainder = np.add, np.subtract, np.multiply, np.remainder
 _log, _log1p, _negative, _logical_and = np.log, np.log1p, np.negative, np.logical_and
+_array, _exp = np.array, np.exp
 try:  # the clip ufunc np.clip wraps: minimum(maximum(x, lo), hi) in one call, half the cost of two
     from numpy._core.umath import clip as _clip
 except ImportError:  # NumPy 1.x
@@ -85,6 +86,11 @@ class PaperRule:
         """The tracks' confidences (n,), or track i's."""
         return self.ring[i].sum(axis=-1) / np.minimum(self.reads[i], self.window)
 
+    def confidence_of(self, i: int) -> float:
+        """float(confidence(i)) in one NumPy call (the row sum; the division in floats,
+        the same IEEE division of the same float64 and integer)."""
+        return float(self.ring[i].sum()) / min(int(self.reads[i]), self.window)
+
     def verdict(self, among: np.ndarray | None = None) -> np.ndarray | None:
         """(n,) int8: ACCEPT, REJECT or PENDING per track; with `among` (n,) bool, the
         tracks that matter (the others read PENDING), or None when none of them has its
@@ -130,6 +136,21 @@ class SPRTRule:
         _subtract(out, s, out)
         return out
 
+    def read_llr_values(self, scores: list) -> list:
+        """`read_llr` of a few scores (Python floats, not NaN) as Python floats, for the
+        tracker's small-frame path: the clip and the arithmetic in floats (the same IEEE
+        operations), log and log1p still NumPy's (its float64 log and log1p differ from
+        the math module's in the last bit; they are elementwise, so an array of these
+        scores gives each the value it gets in any other array, tests compare)."""
+        lo, hi = self.clip, 1.0 - self.clip
+        s = [min(max(v, lo), hi) for v in scores]   # np.maximum, then np.minimum (no NaN here)
+        logs = _log(_array(s)).tolist()
+        log1ps = _log1p(_array([-v for v in s])).tolist()
+        a1, bias, b1 = self.a1, self.hit_bias, self.b1
+        if b1 != 1.0:
+            return [(u * a1 + bias) - w * b1 for u, w in zip(logs, log1ps)]
+        return [(u * a1 + bias) - w for u, w in zip(logs, log1ps)]
+
     def add(self, scores: np.ndarray) -> None:
         self.llr = np.concatenate([self.llr, self.read_llr(scores)])
         self.reads = np.concatenate([self.reads, np.ones(scores.shape[0], np.int64)])
@@ -149,6 +170,14 @@ class SPRTRule:
     def confidence(self, i=slice(None)):
         """Posterior probability of "pallet" (even prior odds) per track, or track i's."""
         return 1.0 / (1.0 + np.exp(-np.clip(self.llr[i], -700.0, 700.0)))
+
+    def confidence_of(self, i: int) -> float:
+        """float(confidence(i)) with one NumPy call: the clip and the arithmetic in floats
+        (the same values; NaN stays NaN), the exp NumPy's (it differs from math.exp in
+        the last bit), on the same scalar as confidence(i)'s."""
+        v = float(self.llr[i])
+        v = min(max(v, -700.0), 700.0)   # NaN stays NaN, as in np.clip
+        return 1.0 / (1.0 + float(_exp(-v)))
 
     def verdict(self, among: np.ndarray | None = None) -> np.ndarray:
         """(n,) int8 as `PaperRule.verdict` (never None: every read can decide)."""

@@ -14,6 +14,8 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import asdict, dataclass, fields
+from itertools import chain
+from operator import attrgetter
 
 import numpy as np
 
@@ -21,9 +23,16 @@ from ..detection import Detection
 from ..errors import ConfigError, DatasetError
 from ..pallet import FACE_800, wrap_angle
 from . import kalman
-from .kalman import PI_0D, TWO_PI_0D, _dot, count_nonzero
-from .association import assign, nms_radius, nms_rows, spread_apart
+from .association import (
+    assign,
+    nms_radius,
+    nms_rows,
+    nms_values,
+    spread_apart,
+    spread_apart_values,
+)
 from .decision import ACCEPT, REJECT, make_rule
+from .kalman import PI_0D, TWO_PI_0D, _dot, count_nonzero
 
 CANDIDATE, CONFIRMED = 0, 1
 _STATE_NAMES = {CANDIDATE: "candidate", CONFIRMED: "confirmed"}
@@ -34,6 +43,12 @@ _TIME_EPS = 1e-6  # stamps at a fixed rate accumulate rounding: 3 x 0.2 s must n
 _ndarray, _fromiter, _frombuffer = np.ndarray, np.fromiter, np.frombuffer
 _remainder, _subtract = np.remainder, np.subtract
 _abs, _less_equal, _logical_and = np.abs, np.less_equal, np.logical_and
+_array, _concatenate, _add = np.array, np.concatenate, np.add
+_flat = chain.from_iterable
+_xyys = attrgetter("x", "y", "yaw", "score")
+_HOMOGENEOUS = struct.Struct("12d")
+_isnan = math.isnan
+_PI, _TWO_PI, _NAN = math.pi, 2 * math.pi, float("nan")   # the same doubles as kalman's 0-d PI_0D, TWO_PI_0D
 
 
 @dataclass
@@ -134,6 +149,16 @@ class TrackerConfig:
 _PACKERS: dict[int, struct.Struct] = {}
 
 
+def _packer(k: int) -> struct.Struct:
+    """The struct of k doubles (kept per k)."""
+    p = _PACKERS.get(k)
+    if p is None:
+        if len(_PACKERS) >= 256:
+            _PACKERS.clear()
+        p = _PACKERS[k] = struct.Struct(f"{k}d")
+    return p
+
+
 def _doubles(v: list) -> np.ndarray:
     """A new float64 array of the values v, each converted as np.fromiter(v, float) converts
     it (np.array of nested lists costs a third more). struct packs them at half fromiter's
@@ -142,11 +167,7 @@ def _doubles(v: list) -> np.ndarray:
     refuses the rest (None, strings, arrays), which then go through fromiter, so that their
     conversion (None -> nan) and errors stay NumPy's."""
     k = len(v)
-    p = _PACKERS.get(k)
-    if p is None:
-        if len(_PACKERS) >= 256:
-            _PACKERS.clear()
-        p = _PACKERS[k] = struct.Struct(f"{k}d")
+    p = _packer(k)
     try:
         return _frombuffer(bytearray(p.pack(*v)), float)   # a bytearray: writable
     except (struct.error, TypeError, OverflowError):
@@ -253,8 +274,8 @@ class Track:
         out = []
         for stamp, ids, fixed, has_yaw in log[max(self._first_log - off, 0):max(last - off + 1, 0)]:
             j = int(np.searchsorted(ids, self.id))
-            out.append((stamp, float(fixed[0, j]), float(fixed[1, j]),
-                        float(fixed[2, j]) if has_yaw[j] else None))
+            out.append((stamp, float(fixed[0][j]), float(fixed[1][j]),
+                        float(fixed[2][j]) if has_yaw[j] else None))
         return out
 
     def snapshot(self):
@@ -288,6 +309,8 @@ class Tracker:
     from each unassigned detection. All tracks' state is held in arrays, one column per
     live track."""
 
+    small_max = 4   # a step with at most this many live tracks and detections runs in Python floats
+
     def __init__(self, config: TrackerConfig | None = None):
         self.config = config if config is not None else TrackerConfig()
         c = self.config
@@ -303,13 +326,18 @@ class Tracker:
         self._gate_bufs: dict[tuple, _GateBuffers] = {}
         self._pos_var, self._slide_var = np.array(c.pos_std ** 2), np.array(c.slide_std ** 2)
         self._homogeneous = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+        # the same constants as Python floats, for `_step_small`
+        self._r_f = self._r[:, 0].tolist()
+        self._ring_mid_f, self._ring_half_f = float(self._ring_mid), float(self._ring_half)
+        self._slide_var_f = float(self._slide_var)
+        self._small_b = (None, None)   # (the predict's b, its values as floats)
         self.reset()
 
     def reset(self) -> None:
         """Forget every track (ids start again from 1). Track objects still held keep
         the values they had."""
         for i, t in enumerate(getattr(self, "_alive", [])):
-            t._frozen = {k: self._read(i, k) for k in _FIELDS}
+            t._frozen = self._freeze(i)
             t._last_log = self._log.offset + len(self._log) - 1
         self._s = np.zeros((kalman.WIDTH, 0))      # filter state, one column per live track
         self._ids = np.zeros(0, np.int64)           # ascending: births get the next id
@@ -319,13 +347,16 @@ class Tracker:
         self._rule = make_rule(self.config)
         self._alive: list[Track] = []
         self._all: list[Track] = []
-        self._log = _StepLog()   # per step: (stamp, ids, fixed poses (3, n), has_yaw) of the tracks in it
+        # per step: (stamp, ids, fixed poses (3, n), has_yaw) of the tracks in it; the poses
+        # and has_yaw as arrays, or (a small step's) as lists (rows x, y, yaw): read [row][j]
+        self._log = _StepLog()
         self._next_id = 1
         self._last_stamp: float | None = None
         self._pose: tuple[float, float, float] | None = None
         self._fixed_mode: bool | None = None
         self._mem = np.zeros((3, 0))      # fixed-frame faces of expired confirmed tracks (same_pallet_memory)
         self._mem_stamp = np.zeros(0)
+        self._mem_faces = (None, [], [])   # (_mem, its faces (x, y, cos, sin), its stamps) as floats
         # the last dt's predict map, its b and R spread to the live tracks' width (a fixed
         # rate and a steady set of tracks reuse them; no broadcasting in the arithmetic)
         self._predict_dt, self._predict_ab = None, None
@@ -382,6 +413,10 @@ class Tracker:
                 px, py, pth = np.asarray(sensor_pose, float).reshape(3).tolist()
             self._pose = (px, py, pth)
         self._last_stamp = stamp
+        if len(detections) <= self.small_max and len(self._alive) <= self.small_max:
+            out = self._step_small(detections, stamp, dt, prev_pose)
+            if out is not None:
+                return out
 
         z, has_yaw, score, all_yaw = self._measurements(detections)
         s = self._s
@@ -478,21 +513,34 @@ class Tracker:
             # PENDING outside `judged`; None: nobody judged can be decided yet
             verdict = self._rule.verdict(judged)
             if verdict is not None:
-                accepted = verdict == ACCEPT
-                rejected = verdict == REJECT
-                if accepted.any():
-                    self._state[accepted] = CONFIRMED
-                    for i in np.nonzero(accepted)[0].tolist():
-                        t = self._alive[i]
-                        t.confirmed_stamp = stamp
-                        self.newly_confirmed.append(t)
-                if not rejected.any():
-                    rejected = None
+                rejected = self._apply_verdict(verdict, stamp)
+        return self._finish(stamp, expired, rejected, prev_pose)
 
+    def _apply_verdict(self, verdict: np.ndarray, stamp: float) -> np.ndarray | None:
+        """Confirm the tracks the verdict (n,) accepts; returns the rejected mask (None:
+        none rejected)."""
+        accepted = verdict == ACCEPT
+        rejected = verdict == REJECT
+        if accepted.any():
+            self._state[accepted] = CONFIRMED
+            for i in np.nonzero(accepted)[0].tolist():
+                t = self._alive[i]
+                t.confirmed_stamp = stamp
+                self.newly_confirmed.append(t)
+        return rejected if rejected.any() else None
+
+    def _finish(self, stamp, expired, rejected, prev_pose, rows=None) -> list[Track]:
+        """The step's end, after the decision: log the live tracks, bury the dead ones
+        (expired, rejected: (n,) bool or None), trim the history. rows: the live tracks'
+        (x, y, yaw, has_yaw) lists when the caller has them (`_step_small`; new lists
+        nothing changes after), logged as they are."""
+        c = self.config
         ex = expired is not None and bool(count_nonzero(expired))
         if ex:
             keep = ~expired
             self._log.append((stamp, self._ids[keep], self._s[:3, keep], self._has_yaw[keep]))
+        elif rows is not None:
+            self._log.append((stamp, self._ids, rows[:3], rows[3]))
         else:
             self._log.append((stamp, self._ids, self._s[:3].copy(), self._has_yaw.copy()))
         if ex or rejected is not None:
@@ -506,7 +554,395 @@ class Tracker:
             self._log.offset += drop
         return list(self._alive)
 
-    # -- helpers ---------------------------------------------------------------------
+    # -- a small frame in Python floats --------------------------------------------------
+    # At a few tracks and detections (a run's usual frame: 0-4 of each) a step's cost is
+    # NumPy's per-call overhead, some 120 calls of 0.5-1 us whatever the sizes, and a
+    # detector run between two steps evicts that code from the caches (docs/tracking.md,
+    # speed). `_step_small` does the same step on Python floats: the same IEEE operations
+    # in the same order on the same values, so the same tracks bit for bit (tests run
+    # both paths on the same streams). NumPy stays where Python's arithmetic would differ:
+    # the two matrix products (BLAS fuses multiply-adds: the predict and the detections'
+    # transform into the fixed frame are the very `np.dot` calls of the vector path) and
+    # SPRT's log/log1p (`SPRTRule.read_llr_values`); cos and sin are the math module's,
+    # which NumPy's float64 cos and sin equal (libm; the tests compare them, so a NumPy
+    # whose SIMD cos differed would show). Rare parts call the vector code: a contested
+    # assignment, the paper rule's confidence over a window of 8 or more, deaths (`_bury`).
+    # A frame with more tracks or detections than `small_max` takes the vector path.
+
+    def _small_measurements(self, detections):
+        """(zx, zy, zyaw, has_yaw, score) of `_measurements` (its z rows, has_yaw and
+        score) as sequences of Python floats and bools, or None when x, y or a score is
+        NaN or a value is not a float (the vector path then takes the frame, with its
+        conversions and errors)."""
+        m = len(detections)
+        if not m:
+            return (), (), (), (), ()
+        c = self.config
+        fixed = self._pose is not None
+        p = _PACKERS.get(4 * m) or _packer(4 * m)
+        try:
+            xs, ys, yaws, sc = zip(*map(_xyys, detections))
+            if None in yaws:   # what np.fromiter makes of None (the vector path's conversion)
+                yaws = [_NAN if v is None else v for v in yaws]
+            vals = p.unpack(p.pack(*xs, *ys, *yaws, *sc))   # the floats `_doubles` gives
+        except (struct.error, TypeError, ValueError, OverflowError, AttributeError):
+            return None
+        xs, ys, yaws, sc = vals[:m], vals[m:2 * m], vals[2 * m:3 * m], vals[-m:]
+        if _isnan(sum(xs) + sum(ys) + sum(sc)):   # a NaN (or inf - inf): NaN rules are NumPy's
+            return None
+        if c.min_score > 0:
+            keep = [j for j in range(m) if sc[j] >= c.min_score]
+            if len(keep) < m:
+                xs, ys, yaws, sc = ([u[j] for j in keep] for u in (xs, ys, yaws, sc))
+                m = len(keep)
+        if m > 1 and self._nms_radius > 0 and not spread_apart_values(list(ys), self._nms_radius):
+            keep = nms_values(xs, ys, sc, self._nms_radius)
+            if keep is not None and len(keep) < m:
+                xs, ys, yaws, sc = ([u[j] for j in keep] for u in (xs, ys, yaws, sc))
+                m = len(keep)
+        hy = [not _isnan(u) for u in yaws]
+        all_yaw = all(hy)
+        yaw0 = yaws if all_yaw else [u if h else 0.0 for u, h in zip(yaws, hy)]
+        if not fixed or not m:
+            return xs, ys, yaw0, hy, sc
+        # into the fixed frame by the vector path's 3 x 4 product on the same (4, m) values
+        # (BLAS: fused multiply-adds, which Python's arithmetic cannot repeat); both
+        # operands packed (cheaper than filling arrays), the same doubles
+        px, py, pth = self._pose
+        co, si = math.cos(pth), math.sin(pth)
+        h = _frombuffer(_HOMOGENEOUS.pack(co, -si, 0.0, px, si, co, 0.0, py, 0.0, 0.0, 1.0, pth + math.pi),
+                        float).reshape(3, 4)
+        p = _PACKERS.get(4 * m) or _packer(4 * m)
+        z = _dot(h, _frombuffer(p.pack(*xs, *ys, *yaw0, *((1.0,) * m)), float).reshape(4, m)).tolist()
+        return z[0], z[1], [(u % _TWO_PI) - _PI for u in z[2]], hy, sc
+
+    def _small_footprint(self, faces, zx, zy) -> list:
+        """`_in_footprint` of the faces [(x, y, cos yaw, sin yaw), ...] for the points
+        (zx[j], zy[j])."""
+        c = self.config
+        near, depth, half = -c.same_pallet_near, -c.same_pallet_depth, c.same_pallet_halfwidth
+        out = [False] * len(zx)
+        for fx, fy, nx, ny in faces:
+            for j, (x, y) in enumerate(zip(zx, zy)):
+                dx, dy = x - fx, y - fy
+                along, lat = dx * nx + dy * ny, dy * nx - dx * ny
+                if along <= near and along >= depth and abs(lat) <= half:
+                    out[j] = True
+        return out
+
+    def _small_remembered(self, zx, zy) -> list | None:
+        """`_inside_remembered` (with its pruning of the memory) for the points zx, zy."""
+        if not self._mem.shape[1]:
+            return None
+        if self._mem_faces[0] is not self._mem:   # the memory's faces and stamps as floats
+            fx, fy, fyaw = self._mem.tolist()
+            self._mem_faces = (self._mem, [(x, y, math.cos(a), math.sin(a)) for x, y, a in zip(fx, fy, fyaw)],
+                               self._mem_stamp.tolist())
+        memory, now = self.config.same_pallet_memory, self._last_stamp
+        live = [now - t <= memory for t in self._mem_faces[2]]
+        if not all(live):
+            keep = _array(live)
+            self._mem, self._mem_stamp = self._mem[:, keep], self._mem_stamp[keep]
+            if not any(live):
+                return None
+            self._mem_faces = (self._mem, [f for f, k in zip(self._mem_faces[1], live) if k],
+                               [t for t, k in zip(self._mem_faces[2], live) if k])
+        inside = self._small_footprint(self._mem_faces[1], zx, zy)
+        return inside if any(inside) else None
+
+    def _small_inside_confirmed(self, S, hy, state, zx, zy, e2, in_ring, cos_sin) -> list | None:
+        """`_inside_confirmed` on the step's lists (S: the filter rows; cos_sin: the
+        tracks' (cos yaw, sin yaw) when the gate has them, else None)."""
+        remembered = self._small_remembered(zx, zy) if self._mem.shape[1] else None
+        if in_ring is None:
+            mid, half = self._ring_mid_f, self._ring_half_f
+            in_ring = any(abs(e - mid) <= half for row in e2 for e in row)
+        if not in_ring:
+            return remembered
+        if cos_sin is None:
+            cos_sin = [(math.cos(a), math.sin(a)) for a in S[2]]
+        faces = [(S[0][i], S[1][i], cs, sn) for i, (st, h, (cs, sn)) in enumerate(zip(state, hy, cos_sin))
+                 if st == CONFIRMED and h]
+        if not faces:
+            return remembered
+        inside = self._small_footprint(faces, zx, zy)
+        if remembered is not None:
+            inside = [a or b for a, b in zip(inside, remembered)]
+        return inside if any(inside) else None
+
+    def _step_small(self, detections, stamp: float, dt: float, prev_pose) -> list[Track] | None:
+        """`step` after its checks, in Python floats (the block comment above); None when
+        the detections need the vector path (`_small_measurements`)."""
+        meas = self._small_measurements(detections)
+        if meas is None:
+            return None
+        zx, zy, zyaw, dhy, sc = meas
+        c = self.config
+        n, m = self._s.shape[1], len(zx)
+        if n and dt > 0:   # predict: the vector path's A s + b, the yaw wrapped in floats
+            if dt != self._predict_dt:
+                self._predict_dt, self._predict_ab = dt, kalman.predict_map(dt, *self._accel)
+                self._wide_b = self._wide_b[:, :0]
+            if self._wide_b.shape[1] != n:
+                self._wide_b = np.repeat(self._predict_ab[1], n, axis=1)
+            s = _dot(self._predict_ab[0], self._s)
+            _add(s, self._wide_b, s)
+            S = s.tolist()
+            S[2] = [(v + _PI) % _TWO_PI - _PI for v in S[2]]
+            s_changed = True
+        elif not n and not m:
+            return self._finish(stamp, None, None, prev_pose)
+        else:
+            S = self._s.tolist()
+            s_changed = False
+        hy = self._has_yaw.tolist()
+        state = self._state.tolist()
+        if m and not n and self._mem.shape[1] and c.same_pallet_depth > 0:
+            drop = self._small_remembered(zx, zy)
+            if drop is not None:
+                zx, zy, zyaw, dhy, sc = ([u[j] for j in range(m) if not drop[j]] for u in (zx, zy, zyaw, dhy, sc))
+                m = len(zx)
+
+        pairs = ()
+        if n and m:
+            d2, e2, a2, gate, in_ring, cos_sin = self._small_gate(S, hy, zx, zy)
+            if c.same_pallet_depth > 0:
+                drop = (None if in_ring is False and not self._mem.shape[1]
+                        else self._small_inside_confirmed(S, hy, state, zx, zy, e2, in_ring, cos_sin))
+                if drop is not None:
+                    keep = [j for j in range(m) if not drop[j]]
+                    zx, zy, zyaw, dhy, sc = ([u[j] for j in keep] for u in (zx, zy, zyaw, dhy, sc))
+                    d2, e2, a2, gate = (None if t is None else [[row[j] for j in keep] for row in t]
+                                        for t in (d2, e2, a2, gate))
+                    m = len(keep)
+        if n and m:
+            if c.gate_across > 0:
+                lim = c.gate_across ** 2
+                gate = [[g and x <= lim for g, x in zip(gr, ar)] for gr, ar in zip(gate, a2)]
+            pairs = [(i, j) for i, row in enumerate(gate) for j, g in enumerate(row) if g]
+            rows_taken = {i for i, _ in pairs}
+            taken = {j for _, j in pairs}
+            conf_first = c.confirmed_first and pairs and CONFIRMED in state and CANDIDATE in state
+            if conf_first or len(rows_taken) < len(pairs) or len(taken) < len(pairs):
+                # a contest for a detection or a track: the vector path's assignment
+                d2a, ga = _array(d2), _array(gate, bool)
+                if conf_first:
+                    rows, cols = self._assign_confirmed_first(d2a, ga, _array(state) == CONFIRMED)
+                else:
+                    rows, cols = assign(d2a, ga)
+                pairs = list(zip(rows.tolist(), cols.tolist()))
+                taken = set(cols.tolist())
+        else:
+            taken = ()
+        born = [j for j in range(m) if j not in taken] if len(taken) < m else ()
+
+        # update (`kalman.update` per read track and axis) and the decision rule's reads
+        rule, sprt = self._rule, c.decision == "sprt"
+        reads = rule.reads.tolist()
+        if sprt:
+            llr = rule.llr.tolist()
+            llr_vals = rule.read_llr_values([sc[j] for _, j in pairs] + [sc[j] for j in born]) if pairs or born else ()
+        else:
+            ring, window = rule.ring.tolist(), rule.window
+        in_place = not born   # the arrays keep their size: write the reads into them
+        if pairs:
+            s_changed = True
+            r = self._r_f
+            axes = [(S[ax], S[3 + ax], S[6 + ax], S[9 + ax], S[12 + ax], r[ax]) for ax in (0, 1, 2)]
+            for q, (i, j) in enumerate(pairs):
+                # per axis: S = p00 + r, K = [p00, p01] / S, the innovation (the yaw's
+                # wrapped), then (I - KH) P (`kalman.update`)
+                has = dhy[j]
+                for ax, (pos, vel, c00, c01, c11, rv), zv in zip((0, 1, 2), axes, (zx[j], zy[j], zyaw[j])):
+                    p00, p01 = c00[i], c01[i]
+                    inn = p00 + rv
+                    k0, k1 = p00 / inn, p01 / inn
+                    nu = zv - pos[i]
+                    if ax == 2:
+                        if not has:   # a detection without yaw: its yaw gain is zeroed (k * False)
+                            k0, k1 = k0 * 0.0, k1 * 0.0
+                        nu = (nu + _PI) % _TWO_PI - _PI
+                        pos[i] = (pos[i] + k0 * nu + _PI) % _TWO_PI - _PI
+                    else:
+                        pos[i] = pos[i] + k0 * nu
+                    vel[i] = vel[i] + k1 * nu
+                    c11[i] = c11[i] - k1 * p01
+                    f = 1.0 - k0
+                    c00[i], c01[i] = p00 * f, p01 * f
+                if has and not hy[i]:
+                    hy[i] = True
+                    if in_place:
+                        self._has_yaw[i] = True
+                reads[i] += 1
+                if sprt:
+                    llr[i] = llr[i] + llr_vals[q]
+                    if in_place:
+                        rule.llr[i] = llr[i]
+                else:
+                    slot = (reads[i] - 1) % window
+                    ring[i][slot] = sc[j]
+                    if in_place:
+                        rule.ring[i, slot] = sc[j]
+                if in_place:
+                    rule.reads[i] = reads[i]
+            if len(pairs) == n:
+                self._last_read.fill(stamp)
+            else:
+                for i, _ in pairs:
+                    self._last_read[i] = stamp
+        expired = None
+        if len(pairs) < n:
+            read = [False] * n
+            for i, _ in pairs:
+                read[i] = True
+            if sprt:
+                miss = rule.miss_llr
+                for i in range(n):
+                    if not read[i]:
+                        llr[i] = llr[i] + miss
+                        if in_place:
+                            rule.llr[i] = llr[i]
+            lim = c.timeout + _TIME_EPS
+            lr = self._last_read.tolist()
+            expired = [not read[i] and stamp - lr[i] > lim for i in range(n)]
+
+        if born:   # `_birth` and `kalman.initial` in floats; the arrays rebuilt
+            s_changed = True
+            v0 = c.init_velocity_std if self._fixed_mode else c.sensor_frame_init_velocity_std
+            pos_var, yaw_var, vel_var, rate_var = c.pos_std ** 2, c.yaw_std ** 2, v0 ** 2, c.init_yaw_rate_std ** 2
+            k = len(born)
+            for q, j in enumerate(born):
+                h = dhy[j]
+                col = (zx[j], zy[j], zyaw[j] if h else 0.0, 0.0, 0.0, 0.0, pos_var, pos_var,
+                       yaw_var if h else math.pi ** 2, 0.0, 0.0, 0.0, vel_var, vel_var, rate_var)
+                for row, v in zip(S, col):
+                    row.append(v)
+                hy.append(h)
+                state.append(CANDIDATE)
+                reads.append(1)
+                if sprt:
+                    llr.append(llr_vals[len(pairs) + q])
+                else:
+                    ring.append([sc[j]] + [0.0] * (window - 1))
+            ids = list(range(self._next_id, self._next_id + k))
+            self._ids = _concatenate([self._ids, _array(ids, np.int64)])
+            self._state = _array(state, np.int8)
+            self._has_yaw = _array(hy, bool)
+            self._last_read = _concatenate([self._last_read, _array([stamp] * k)])
+            rule.reads = _array(reads, np.int64)
+            if sprt:
+                rule.llr = _array(llr)
+            else:
+                rule.ring = _array(ring)
+            first_log = self._log.offset + len(self._log)
+            for q, tid in enumerate(ids):
+                t = Track(self, tid, n + q, stamp, first_log)
+                self._alive.append(t)
+                self._all.append(t)
+            self._next_id += k
+            if expired is not None:
+                expired += [False] * k
+        if s_changed:   # a fresh C-contiguous (15, n) array, as the vector path keeps
+            self._s = _fromiter(_flat(S), float, kalman.WIDTH * len(hy)).reshape(kalman.WIDTH, len(hy))
+
+        rejected = None
+        if CANDIDATE in state:   # only candidates are judged, an expired one dies unjudged
+            judged = ([st == CANDIDATE for st in state] if expired is None
+                      else [st == CANDIDATE and not e for st, e in zip(state, expired)])
+            if sprt:
+                upper, lower = rule.upper, rule.lower
+                verdict = [(ACCEPT if v >= upper else REJECT if v <= lower else 0) if jd else 0
+                           for v, jd in zip(llr, judged)]
+                if any(verdict):
+                    rejected = self._apply_verdict(_array(verdict, np.int8), stamp)
+            else:
+                mr = rule.min_reads
+                enough = [jd and (rd >= mr if rule.inclusive else rd > mr) for jd, rd in zip(judged, reads)]
+                if any(enough):
+                    if window < 8:
+                        # NumPy sums a row of fewer than 8 values left to right (its pairwise
+                        # sum unrolls by 8): the same sum in floats; tests compare
+                        verdict = []
+                        for e, row, rd in zip(enough, ring, reads):
+                            if not e:
+                                verdict.append(0)
+                                continue
+                            total = 0.0
+                            for v in row:
+                                total += v
+                            conf = total / min(rd, window)
+                            verdict.append(ACCEPT if conf >= rule.accept else REJECT if conf <= rule.reject else 0)
+                        if any(verdict):
+                            rejected = self._apply_verdict(_array(verdict, np.int8), stamp)
+                    else:
+                        verdict = rule.verdict(_array(judged))   # NumPy's row sums
+                        if verdict is not None:
+                            rejected = self._apply_verdict(verdict, stamp)
+        if expired is not None and any(expired):
+            return self._finish(stamp, _array(expired), rejected, prev_pose)
+        return self._finish(stamp, None, rejected, prev_pose, (S[0], S[1], S[2], hy))
+
+    def _small_gate(self, S, hy, zx, zy):
+        """(d2, e2, across2, gate, in_ring, cos_sin) as lists of rows (tracks) of
+        `_face_gate_terms` (or of `kalman.distances` without the face gate). e2 only
+        without the face gate (else None: nothing reads it there) and across2 only with
+        `gate_across` (else None); in_ring None without the face gate and when
+        same_pallet_depth is off; cos_sin: each track's (cos yaw, sin yaw) (None without
+        the face gate)."""
+        c = self.config
+        pv = self._r_f[0]
+        lim_e, lim_d = c.gate_distance ** 2, c.gate_chi2
+        d2, gate = [], []
+        xs, ys = S[0], S[1]
+        if not self._face_gate:
+            e2 = []
+            for x, y, p0, p1 in zip(xs, ys, S[6], S[7]):
+                px_, py_ = p0 + pv, p1 + pv
+                rd, re, rg = [], [], []
+                for u, w in zip(zx, zy):
+                    dx, dy = u - x, w - y
+                    dx2, dy2 = dx * dx, dy * dy
+                    d, e = dx2 / px_ + dy2 / py_, dx2 + dy2
+                    rd.append(d)
+                    re.append(e)
+                    rg.append(d <= lim_d and e <= lim_e)
+                d2.append(rd)
+                e2.append(re)
+                gate.append(rg)
+            return d2, e2, None, gate, None, None
+        slide = self._slide_var_f
+        all_yaw = all(hy)
+        ring = c.same_pallet_depth > 0
+        mid, half = self._ring_mid_f, self._ring_half_f
+        a2 = [] if c.gate_across > 0 else None
+        in_ring = False
+        cos_sin = []
+        for x, y, yaw, p0, h in zip(xs, ys, S[2], S[6], hy):
+            cs, sn = math.cos(yaw), math.sin(yaw)
+            cos_sin.append((cs, sn))
+            p = p0 + pv
+            w1 = 1.0 / (p + (slide if all_yaw or h else 0.0))
+            w0 = 1.0 / p - w1
+            rd, rg = [], []
+            ra = None if a2 is None else []
+            for u, w in zip(zx, zy):
+                dx, dy = u - x, w - y
+                ac = dx * cs + dy * sn
+                ac2 = ac * ac
+                e = dx * dx + dy * dy
+                d = ac2 * w0 + e * w1
+                rd.append(d)
+                rg.append(e <= lim_e and d <= lim_d)
+                if ring and abs(e - mid) <= half:
+                    in_ring = True
+                if ra is not None:   # a2 *= has_yaw when some track has none (no face line)
+                    ra.append(ac2 if all_yaw else ac2 * (1.0 if h else 0.0))
+            d2.append(rd)
+            gate.append(rg)
+            if a2 is not None:
+                a2.append(ra)
+        return d2, None, a2, gate, (in_ring if ring else None), cos_sin
+
     def _measurements(self, detections):
         """(z (3, m) in the tracking frame, has_yaw (m,), score (m,), every detection has a
         yaw) after the score threshold and non-maximum suppression."""
@@ -739,7 +1175,7 @@ class Tracker:
         if key == "state":
             return _STATE_NAMES[int(self._state[col])]
         if key == "confidence":
-            return float(self._rule.confidence(col))
+            return self._rule.confidence_of(col)
         if key == "last_stamp":
             return self._last_stamp
         if key == "last_read_stamp":
@@ -752,17 +1188,26 @@ class Tracker:
         x, y, yaw = _to_sensor(fx, fy, fyaw, self._pose)
         return (x, y, yaw if self._has_yaw[col] else None)
 
+    def _freeze(self, col: int) -> dict:
+        """{key: self._read(col, key) for key in _FIELDS}, reading the column once."""
+        fx, fy, fyaw = self._s[:3, col].tolist()
+        x, y, yaw = _to_sensor(fx, fy, fyaw, self._pose)
+        return {"state": _STATE_NAMES[int(self._state[col])], "confidence": self._rule.confidence_of(col),
+                "last_stamp": self._last_stamp, "last_read_stamp": float(self._last_read[col]),
+                "reads": int(self._rule.reads[col]), "fixed": (fx, fy, fyaw),
+                "local": (x, y, yaw if self._has_yaw[col] else None)}
+
     def _bury(self, rejected, expired, prev_pose) -> None:
         """Freeze the tracks that died this step and drop their columns."""
         prev = self._log[-2] if len(self._log) >= 2 else None
         for i in np.nonzero(rejected | expired)[0].tolist():
             t = self._alive[i]
-            frozen = {k: self._read(i, k) for k in _FIELDS}
+            frozen = self._freeze(i)
             frozen["state"] = "rejected" if rejected[i] else "expired"
             if expired[i]:  # its last live step was the previous one: its values there
                 stamp, ids, fixed, hy = prev
                 j = int(np.searchsorted(ids, t.id))
-                f = tuple(fixed[:, j].tolist())
+                f = (float(fixed[0][j]), float(fixed[1][j]), float(fixed[2][j]))
                 x, y, yaw = _to_sensor(*f, prev_pose)
                 frozen.update(last_stamp=stamp, fixed=f, local=(x, y, yaw if hy[j] else None))
                 t._last_log = self._log.offset + len(self._log) - 2
@@ -775,7 +1220,7 @@ class Tracker:
             if gone.any():  # their poses at their last live step (the log's previous entry)
                 stamp, ids, fixed, _ = prev
                 j = np.searchsorted(ids, self._ids[gone])
-                self._mem = np.concatenate([self._mem, fixed[:, j]], axis=1)
+                self._mem = np.concatenate([self._mem, np.asarray(fixed)[:, j]], axis=1)
                 self._mem_stamp = np.concatenate([self._mem_stamp, np.full(j.size, stamp)])
         keep = ~(rejected | expired)
         self._s, self._ids, self._has_yaw = self._s[:, keep], self._ids[keep], self._has_yaw[keep]
