@@ -614,3 +614,20 @@ def test_small_path_float_functions_are_numpys():
     paper.add(s[:10])
     paper.observe(np.arange(0, 10, 2), s[10:15], np.arange(1, 10, 2))
     assert [paper.confidence_of(i) for i in range(10)] == [float(paper.confidence(i)) for i in range(10)]
+
+
+def test_small_path_takes_an_infinite_yaw_as_the_vector_path_does():
+    """A detection yaw of +-inf (a plug-in's; the runner checks only x, y and score) makes a
+    sensor-frame track whose yaw stays inf until a predict wraps it: a second step at the
+    same stamp (dt 0) gated it with math.cos(inf), a ValueError, where NumPy's cos gives NaN."""
+    inf = float("inf")
+    for yaw in (inf, -inf):
+        frames = [([Detection(0.9, 2.0, 0.5, yaw)], 0.0, None), ([Detection(0.9, 2.0, 0.5, 0.1)], 0.0, None),
+                  ([Detection(0.9, 2.1, 0.5, 0.1)], 0.1, None)]
+        traces = []
+        with np.errstate(invalid="ignore"):
+            for small_max in (0, 4):
+                tr = Tracker(TrackerConfig())
+                tr.small_max = small_max
+                traces.append(_trace(tr, frames))
+        assert traces[1] == traces[0]

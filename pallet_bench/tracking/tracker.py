@@ -694,6 +694,8 @@ class Tracker:
             return self._finish(stamp, None, None, prev_pose)
         else:
             S = self._s.tolist()
+            if not math.isfinite(sum(S[2])):   # a newborn's inf yaw no predict has wrapped: math.cos
+                return None                    # would raise where NumPy's cos gives NaN
             s_changed = False
         hy = self._has_yaw.tolist()
         state = self._state.tolist()
