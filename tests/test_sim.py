@@ -104,6 +104,21 @@ def test_pallet_outside_the_field_of_view_is_not_visible():
     assert not seq.truth.visible[0, 0]
 
 
+
+def test_a_field_of_view_past_180_deg_sees_the_faces_its_beams_hit():
+    """A 360 deg scanner starting at 0 deg (or 270 deg from -45 deg) covers bearings past
+    +-180 deg: a face there gets its beams and is visible (the centre test once compared
+    the bearing in [-180, 180] with [angle_min, angle_max] and missed it)."""
+    for sensor in (S3000.replace(fov_deg=360.0, angle_min_deg=0.0), S3000.replace(fov_deg=270.0, angle_min_deg=-45.0)):
+        w = World()
+        w.add_pallet([-3.0, 0.0, 0.0])            # behind: bearing 180 deg
+        b = np.radians(-150.0)                    # bearing -150 deg (210 deg), facing the sensor
+        w.add_pallet([3.0 * np.cos(b), 3.0 * np.sin(b), b + np.pi])
+        seq = _render(w, np.zeros(3), sensor)
+        beams = seq.meta["block_beams"][0]
+        assert (beams >= MIN_BLOCK_BEAMS).all(), beams
+        assert seq.truth.visible[0].all() and seq.truth.partly_visible[0].all()
+
 def test_pallet_seen_from_its_back_or_side_has_no_front_face_beams():
     seq = _render(_pallet_world(yaw=0.0), np.zeros(3))          # front face points away
     assert seq.meta["face_beams"][0, 0] == 0 and not seq.truth.visible[0, 0]

@@ -37,8 +37,11 @@ def face_in_view(sensor_pose: np.ndarray, pallets: np.ndarray, sensor: SensorMod
     rng_ = np.hypot(rel[:, 0], rel[:, 1])
     bearing = np.arctan2(rel[:, 1], rel[:, 0])
     half = 0.5 * sensor.angle_increment
-    amax = sensor.angle_min + sensor.angle_increment * (sensor.beams - 1)
-    return (rng_ <= sensor.range_max) & (bearing >= sensor.angle_min - half) & (bearing <= amax + half)
+    lo, hi = sensor.angle_min - half, sensor.angle_min + sensor.angle_increment * (sensor.beams - 1) + half
+    inside = (bearing >= lo) & (bearing <= hi)
+    if lo < -np.pi or hi > np.pi:   # a field of view past +-180 deg: the bearing one turn on or back too
+        inside |= (bearing + 2 * np.pi <= hi) | (bearing - 2 * np.pi >= lo)
+    return (rng_ <= sensor.range_max) & inside
 
 
 def cast_frame(world: World, sensor_pose: np.ndarray, t: float, sensor: SensorModel):
