@@ -196,6 +196,17 @@ def test_fit_cli_cross_validates_by_sequence(capsys):
     assert err.startswith("error: --cv: without the fold ") and len(err.strip().splitlines()) == 1
 
 
+
+def test_fit_figures_print_a_figure_the_data_cannot_support():
+    """A first --dataset without a visible pallet (e.g. pdt:DIR#class2 pooled with class1)
+    has AP None; the fit tool's summary line printed it with :.4f, a TypeError traceback."""
+    from pallet_bench.evaluation.detection import FrameData, evaluate_detection
+    from pallet_bench_icp.fit import _figures
+    frame = FrameData("s", 0, np.array([0.7]), np.array([[2.0, 0.0, np.pi]]), np.zeros((0, 3)), None, False)
+    ev = evaluate_detection([frame], 0.5)
+    assert ev.detection["ap"] is None
+    assert _figures(ev) == "AP n/a, frame accuracy 0.0000 (None/0 found, 1/1 flagged)"
+
 def test_width_settings_are_checked():
     from pallet_bench.errors import ConfigError
     with pytest.raises(ConfigError, match="width_tol"):

@@ -221,7 +221,8 @@ def cross_validate(got: list[list[Frame]], shares, cfg, free, l2, fit_scale, off
 
 def _figures(ev) -> str:
     c = ev.classification
-    return (f"AP {ev.detection['ap']:.4f}, frame accuracy {c['accuracy']:.4f} "
+    f4 = lambda v: "n/a" if v is None else f"{v:.4f}"   # None: a figure the data cannot support
+    return (f"AP {f4(ev.detection['ap'])}, frame accuracy {f4(c['accuracy'])} "
             f"({c['detected_with_pallet']}/{c['frames_with_pallet']} found, "
             f"{c['flagged_without']}/{c['frames_without']} flagged)")
 
