@@ -313,3 +313,28 @@ def test_region_pose_does_not_slide_by_a_block_on_pdt(pdt_dir):
             label = seq.truth.in_sensor_frame(t)[0]
             best = max(det.detect(scan), key=lambda d: d.score)
             assert np.hypot(best.x - label[0], best.y - label[1]) < 0.1, (seq.name, t)
+
+
+def test_the_bench_scores_with_the_runs_dont_care_faces():
+    """`pallet_bench_frcnn.bench.evaluate` uses the run's definitions: a detection on a
+    present but hidden face (one block behind a post) is neither true nor false, and the
+    frame is left out of the frame test, as in `pallet-bench run`."""
+    from pallet_bench.detection import Detection
+    from pallet_bench.sim.render import render
+    from pallet_bench.sim.sensor import S3000
+    from pallet_bench.sim.world import World
+    from pallet_bench_frcnn.bench import evaluate
+
+    w = World()
+    w.add_pallet([3.0, 0.0, np.pi])
+    w.add_box(2.0, 0.35 * 2.0 / 3.0, 0.1, 0.1, 0.0)          # hides one block: present, not visible
+    seq = render("t", w, np.zeros((1, 3)), S3000, np.random.default_rng(1), np.random.default_rng(2), None)
+    assert not seq.truth.visible[0, 0]
+
+    class OnTheFace:
+        def detect_timed(self, scan):
+            return [Detection(0.9, 3.0, 0.0, 0.0)], {"bitmap": 0.0, "networks": 0.0, "pose": 0.0, "fine": 0.0}
+
+    r = evaluate(OnTheFace(), [seq], 0.5)
+    assert r["detection"]["fp"] == 0 and r["detection"]["tp"] == 0
+    assert r["classification"]["frames_without"] == 0

@@ -26,6 +26,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from ..pallet import wrap_angle
+from ..scan import GroundTruth
 from .matching import back_faces_facing, distances, match, score_order, score_order_matches
 from .records import SequenceLog
 
@@ -61,19 +62,28 @@ def frame_data(sequence: str, frame: int, detections, truth, hidden=None, has_pa
     return FrameData(sequence, int(frame), scores, poses, t, h, has_pallet, failed)
 
 
+def hidden_faces(gt: GroundTruth, t: int, partly: bool = False) -> np.ndarray | None:
+    """(H, 2) centres of frame t's "don't care" faces in its sensor frame: present pallets
+    not visible in that frame (`partly`: not even partly visible) and the back faces of
+    pallets seen from behind; None when the truth cannot say (no poses or visibility, or
+    no pallet)."""
+    if gt.pallets is None or gt.visible is None or not gt.pallets.shape[0]:
+        return None
+    every = gt.in_sensor_frame(t, visible_only=False)
+    if every is None:
+        return None
+    shown = gt.seen(t) if partly else np.asarray(gt.visible[t], bool)
+    return np.concatenate([every[~shown, :2], back_faces_facing(every)])
+
+
 def frames_from_logs(logs: Iterable[SequenceLog]) -> list[FrameData]:
     """The FrameData of every frame of every log, in order. Hidden faces come from the
-    log's GroundTruth (present pallets whose `visible` flag is off in that frame, and the
-    back faces of pallets seen from behind)."""
+    log's GroundTruth (`hidden_faces`)."""
     out = []
     for log in logs:
         gt = log.truth
         for rec in log.frames:
-            hidden = None
-            if rec.truth is not None and gt.pallets is not None and gt.visible is not None and gt.pallets.shape[0]:
-                every = gt.in_sensor_frame(rec.index, visible_only=False)
-                hidden = np.concatenate([every[~np.asarray(gt.visible[rec.index], bool), :2],
-                                         back_faces_facing(every)])
+            hidden = hidden_faces(gt, rec.index) if rec.truth is not None else None
             out.append(frame_data(log.name, rec.index, rec.detections, rec.truth, hidden,
                                   rec.has_pallet, rec.error is not None))
     return out

@@ -28,7 +28,8 @@ def _ms(values) -> float:
 
 
 def evaluate(detector, sequences, threshold: float) -> dict:
-    from pallet_bench.evaluation.detection import evaluate_detection, frame_data
+    from pallet_bench.evaluation.detection import evaluate_detection, frame_data, hidden_faces
+    from pallet_bench.evaluation.runner import frame_truth
 
     frames, stages = [], {"bitmap": [], "networks": [], "pose": [], "fine": [], "total": []}
     for seq in sequences:
@@ -38,8 +39,9 @@ def evaluate(detector, sequences, threshold: float) -> dict:
             stages["total"].append(time.perf_counter() - t0)
             for k, v in st.items():
                 stages[k].append(v)
-            truth = seq.truth.in_sensor_frame(t)
-            frames.append(frame_data(seq.name, t, dets, truth, has_pallet=None if truth is None else bool(len(truth))))
+            truth, _, has = frame_truth(seq, t)      # the run's definitions, "don't care" included
+            hidden = hidden_faces(seq.truth, t) if truth is not None else None
+            frames.append(frame_data(seq.name, t, dets, truth, hidden, has))
     ev = evaluate_detection(frames, threshold)
     return {"detection": ev.detection, "classification": ev.classification, "localisation": ev.localisation,
             "timing_ms_median": {k: _ms(v) for k, v in stages.items()}, "frames": len(frames)}

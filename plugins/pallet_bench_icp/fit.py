@@ -69,7 +69,7 @@ class Frame:
 
 def collect(dataset: str, settings: dict, near: float = 0.15) -> list[Frame]:
     """The detector's judged fitted faces on every frame of `dataset` with known poses."""
-    from pallet_bench.evaluation.matching import back_faces_facing
+    from pallet_bench.evaluation.detection import hidden_faces
     from pallet_bench.evaluation.runner import frame_truth
     from pallet_bench.plugins import load_detector
     from pallet_bench.scorefit import face_label
@@ -89,13 +89,11 @@ def collect(dataset: str, settings: dict, near: float = 0.15) -> list[Frame]:
         gt = seq.truth
         for k, scan in enumerate(seq.scans):
             truth, _, has = frame_truth(seq, k)
-            hidden = None
-            if gt.pallets is not None and gt.visible is not None and gt.pallets.shape[0]:
+            hidden = hidden_faces(gt, k, partly=True)
+            if hidden is not None:
                 # a partly seen face is a pallet too (the simulator's `partly_visible`)
                 truth = gt.in_sensor_frame(k, partly=True)
                 has = bool(truth.shape[0])
-                every = gt.in_sensor_frame(k, visible_only=False)
-                hidden = np.concatenate([every[~gt.seen(k), :2], back_faces_facing(every)])
             with np.errstate(all="ignore"):
                 found = det._faces(_Beams(scan, cfg.max_range))
             P, c, d = np.zeros((0, len(PARTS))), np.zeros((0, 2)), np.zeros((0, 2))
