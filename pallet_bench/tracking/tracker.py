@@ -330,7 +330,6 @@ class Tracker:
         self._r_f = self._r[:, 0].tolist()
         self._ring_mid_f, self._ring_half_f = float(self._ring_mid), float(self._ring_half)
         self._slide_var_f = float(self._slide_var)
-        self._small_b = (None, None)   # (the predict's b, its values as floats)
         self.reset()
 
     def reset(self) -> None:
