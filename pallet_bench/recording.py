@@ -80,7 +80,7 @@ class Recorder:
         n = len(seq) if limit is None else min(limit, len(seq))
         for s in seq.scans[:n]:
             self.add(seq.name, s)
-        self._truth = _truncate_truth(seq.truth, n)
+        self._truth = seq.truth.at_frames(slice(None, n))
         return n
 
     def _path(self, name: str, several: bool) -> Path:
@@ -105,11 +105,3 @@ class Recorder:
             raise DatasetError(f"{self.out}: no scan was read, nothing written")
         self._flush(final=True)
         return self.written
-
-
-def _truncate_truth(t: GroundTruth, n: int) -> GroundTruth:
-    return GroundTruth(pallets=t.pallets,
-                       sensor_poses=None if t.sensor_poses is None else t.sensor_poses[:n],
-                       visible=None if t.visible is None else t.visible[:n],
-                       pallet_count=t.pallet_count,
-                       partly_visible=None if t.partly_visible is None else t.partly_visible[:n])

@@ -13,6 +13,7 @@ whatever the scan says.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from dataclasses import dataclass, field
 from typing import Iterable, Iterator
@@ -155,6 +156,13 @@ class GroundTruth:
     def count(self) -> int | None:
         return int(self.pallets.shape[0]) if self.pallets is not None else self.pallet_count
 
+    def at_frames(self, idx) -> "GroundTruth":
+        """The truth of frames `idx` (an index array or a slice): the per-frame arrays taken
+        at them (fancy indices copy, slices view), the rest as it is."""
+        pick = (lambda a: None if a is None else a[idx])
+        return dataclasses.replace(self, sensor_poses=pick(self.sensor_poses), visible=pick(self.visible),
+                                   partly_visible=pick(self.partly_visible))
+
     def seen(self, t: int) -> np.ndarray | None:
         """(P,) bool: the faces visible or partly visible in frame t (None: no visibility)."""
         if self.visible is None:
@@ -231,12 +239,4 @@ def average_frames(seq: ScanSequence, k: int) -> ScanSequence:
         last = group[-1]
         out.append(last.with_ranges(mean))
     idx = np.arange(n) * k + (k - 1)
-    t = seq.truth
-    truth = GroundTruth(
-        pallets=t.pallets,
-        sensor_poses=None if t.sensor_poses is None else t.sensor_poses[idx],
-        visible=None if t.visible is None else t.visible[idx],
-        pallet_count=t.pallet_count,
-        partly_visible=None if t.partly_visible is None else t.partly_visible[idx],
-    )
-    return ScanSequence(seq.name, out, truth, dict(seq.meta, averaged=k))
+    return ScanSequence(seq.name, out, seq.truth.at_frames(idx), dict(seq.meta, averaged=k))

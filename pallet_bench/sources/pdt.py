@@ -23,6 +23,7 @@ intersect, e.g. ``pdt:DIR#test,class1``.
 """
 from __future__ import annotations
 
+import copy
 import functools
 import os
 import re
@@ -360,7 +361,7 @@ class PDTSource(Source):
         for name, ranges, period, truth, meta in self._load().sequences:
             scans = [Scan.create(ranges[i], ANGLE_MIN, ANGLE_INCREMENT, i * period, range_min=RANGE_MIN)
                      for i in range(ranges.shape[0])]
-            yield ScanSequence(name, scans, _copy_truth(truth), dict(meta))
+            yield ScanSequence(name, scans, copy.deepcopy(truth), dict(meta))   # the loaded cache stays as read
 
     def extra_info(self) -> dict:
         return self._load().info
@@ -529,11 +530,6 @@ def _label_rows(path: Path, name: str, optional: bool = False) -> np.ndarray | N
 
 def _row(a: np.ndarray, i: int) -> list[float]:
     return [round(float(v), 6) for v in a[i]]
-
-
-def _copy_truth(t: GroundTruth) -> GroundTruth:
-    cp = (lambda a: None if a is None else np.array(a, copy=True))
-    return GroundTruth(cp(t.pallets), cp(t.sensor_poses), cp(t.visible), t.pallet_count, cp(t.partly_visible))
 
 
 def _describe_grid(g: Grid) -> dict:
