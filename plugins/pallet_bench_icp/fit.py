@@ -166,22 +166,20 @@ def accuracy_offset(frames: list[Frame], w: np.ndarray) -> float:
 
 
 def frame_data(frames: list[Frame], settings: dict, cfg) -> list:
-    """`frames` scored with `settings` and suppressed as the detector does, as the
-    evaluation's FrameData."""
-    from pallet_bench.evaluation.detection import FrameData
-    from pallet_bench.segments import keep_apart
+    """`frames` scored with `settings` and suppressed by the detector's own rule
+    (`ICPDetector._suppress`), as the evaluation's FrameData."""
+    from pallet_bench.evaluation.detection import frame_data as as_frame_data
 
+    from .detector import ICPDetector
+
+    det = ICPDetector(cfg)
     w, offset = weights_of(settings), settings["score_offset"]
     scale = settings.get("score_scale", cfg.score_scale)
     out = []
     for f in frames:
         score = 1.0 / (1.0 + np.exp(np.minimum((f.parts @ w - offset) / scale, 700.0)))
-        order = sorted(range(len(score)), key=lambda i: -score[i])
-        kept = keep_apart(order, f.c[:, 0].tolist(), f.c[:, 1].tolist(), cfg.nms_radius ** 2)
-        n = np.column_stack([-f.d[kept, 1], f.d[kept, 0]])
-        n[np.add.reduce(n * f.c[kept], axis=1) > 0] *= -1           # the normal towards the sensor
-        poses = np.column_stack([f.c[kept], np.arctan2(n[:, 1], n[:, 0])]).reshape(-1, 3)
-        out.append(FrameData(f.sequence, f.index, score[kept], poses, f.truth, f.hidden, f.has_pallet))
+        out.append(as_frame_data(f.sequence, f.index, det._suppress(score, f.c, f.d), f.truth, f.hidden,
+                                 f.has_pallet))
     return out
 
 
