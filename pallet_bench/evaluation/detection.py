@@ -70,8 +70,6 @@ def hidden_faces(gt: GroundTruth, t: int, partly: bool = False) -> np.ndarray | 
     if gt.pallets is None or gt.visible is None or not gt.pallets.shape[0]:
         return None
     every = gt.in_sensor_frame(t, visible_only=False)
-    if every is None:
-        return None
     shown = gt.seen(t) if partly else np.asarray(gt.visible[t], bool)
     return np.concatenate([every[~shown, :2], back_faces_facing(every)])
 
