@@ -422,13 +422,9 @@ class Tracker:
         n, m = s.shape[1], z.shape[1]
 
         if n and dt > 0:
-            if dt != self._predict_dt:
-                self._predict_dt, self._predict_ab = dt, kalman.predict_map(dt, *self._accel)
-                self._wide_b = self._wide_b[:, :0]   # spread again below
-            if self._wide_b.shape[1] != n:
-                self._wide_b = np.repeat(self._predict_ab[1], n, axis=1)
+            a, b = self._predict_operands(dt, n)
             sv = self._state_views(n, s)
-            s = self._s = kalman.predict_affine(s, self._predict_ab[0], self._wide_b, sv)
+            s = self._s = kalman.predict_affine(s, a, b, sv)
         else:
             sv = None   # s is updated where it is (no predict, or no tracks)
         if m and not n and self._mem.shape[1] and c.same_pallet_depth > 0:
@@ -514,6 +510,16 @@ class Tracker:
             if verdict is not None:
                 rejected = self._apply_verdict(verdict, stamp)
         return self._finish(stamp, expired, rejected, prev_pose)
+
+    def _predict_operands(self, dt: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The predict map A and its b spread to n columns, for a step of dt s (both kept:
+        a fixed rate and a steady set of tracks reuse them)."""
+        if dt != self._predict_dt:
+            self._predict_dt, self._predict_ab = dt, kalman.predict_map(dt, *self._accel)
+            self._wide_b = self._wide_b[:, :0]   # spread again below
+        if self._wide_b.shape[1] != n:
+            self._wide_b = np.repeat(self._predict_ab[1], n, axis=1)
+        return self._predict_ab[0], self._wide_b
 
     def _apply_verdict(self, verdict: np.ndarray, stamp: float) -> np.ndarray | None:
         """Confirm the tracks the verdict (n,) accepts; returns the rejected mask (None:
@@ -679,13 +685,9 @@ class Tracker:
         c = self.config
         n, m = self._s.shape[1], len(zx)
         if n and dt > 0:   # predict: the vector path's A s + b, the yaw wrapped in floats
-            if dt != self._predict_dt:
-                self._predict_dt, self._predict_ab = dt, kalman.predict_map(dt, *self._accel)
-                self._wide_b = self._wide_b[:, :0]
-            if self._wide_b.shape[1] != n:
-                self._wide_b = np.repeat(self._predict_ab[1], n, axis=1)
-            s = _dot(self._predict_ab[0], self._s)
-            _add(s, self._wide_b, s)
+            a, b = self._predict_operands(dt, n)
+            s = _dot(a, self._s)
+            _add(s, b, s)
             S = s.tolist()
             S[2] = [(v + _PI) % _TWO_PI - _PI for v in S[2]]
             s_changed = True
