@@ -290,6 +290,14 @@ def test_region_pose_is_the_best_lines_face_in_the_box_else_the_fit():
     assert got[0] == (best.x, best.y, best.yaw)
     assert got[1] == fit_face(points_in_box(points, det_lines.grid, boxes[1]))
     assert det_fit._poses(scan, points, boxes) == [fit_face(points_in_box(points, det_fit.grid, b)) for b in boxes]
+    # `pose="icp"`: the same rule with the icp detector's hypotheses
+    from pallet_bench_icp.detector import ICPConfig, ICPDetector
+
+    best_icp = max(ICPDetector(ICPConfig(inner_view=False)).detect(scan), key=lambda d: d.score)
+    got = spec.make({"pose": "icp"})._poses(scan, points, boxes)
+    assert got[0] == (best_icp.x, best_icp.y, best_icp.yaw)
+    assert np.hypot(got[0][0] - face[0], got[0][1] - face[1]) < 0.03
+    assert got[1] == fit_face(points_in_box(points, det_lines.grid, boxes[1]))
     with pytest.raises(ValueError, match="pose must be"):
         FrcnnConfig(pose="box")
     with pytest.raises(ValueError, match="pose_min_score"):
@@ -312,6 +320,26 @@ def test_region_pose_does_not_slide_by_a_block_on_pdt(pdt_dir):
         for t, scan in enumerate(seq.scans):
             label = seq.truth.in_sensor_frame(t)[0]
             best = max(det.detect(scan), key=lambda d: d.score)
+            assert np.hypot(best.x - label[0], best.y - label[1]) < 0.1, (seq.name, t)
+
+
+@pytest.mark.skipif(not wfile.shipped_path("fast").is_file(), reason="shipped fast weights not built yet")
+def test_icp_pose_keeps_the_face_that_lines_puts_a_block_aside_on_pdt(pdt_dir):
+    """PDT #train scans where the best `lines` hypothesis in the region is the face shifted
+    by one block (~0.35 m) along its line, with a residual as low as the labelled face's:
+    with `pose="icp"`, which also weighs the rows of blocks behind the face, the region's best
+    detection lies within 0.1 m of the label (docs/frcnn.md)."""
+    from pallet_bench.plugins import registry
+    from pallet_bench.sources import open_dataset
+
+    det = registry().get("frcnn").make({"pose": "icp"})
+    frames = {"Class1/Scan138": (0, 1), "Class1/Scan162": (1,), "Class1/Scan165": (2,), "Class1/Scan169": (2,)}
+    seqs = [s for s in open_dataset(f"pdt:{pdt_dir}#class1").sequences() if s.name in frames]
+    assert len(seqs) == len(frames)
+    for seq in seqs:
+        for t in frames[seq.name]:
+            label = seq.truth.in_sensor_frame(t)[0]
+            best = max(det.detect(seq.scans[t]), key=lambda d: d.score)
             assert np.hypot(best.x - label[0], best.y - label[1]) < 0.1, (seq.name, t)
 
 

@@ -3,8 +3,14 @@ and the crop that turns a region box into that image."""
 from __future__ import annotations
 
 
-def build_classifier(kind: str, crop: int):
+def build_classifier(kind: str, crop: int, members: int = 1):
+    """The classifier network; with `members` > 1 that many of it, averaged (MeanOfMembers)."""
     from torch import nn
+
+    if members > 1:
+        from .members import MeanOfMembers
+
+        return MeanOfMembers([build_classifier(kind, crop) for _ in range(members)])
 
     if kind == "paper":
         # Mohamed et al.: one 20x20 conv layer of depth 25, 5x5 max-pool stride 2, FC, softmax.

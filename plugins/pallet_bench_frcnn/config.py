@@ -35,8 +35,8 @@ class FrcnnConfig:
     def __post_init__(self):
         if self.config not in ARCHS:
             raise ValueError(f"config must be one of {', '.join(ARCHS)}, not '{self.config}'")
-        if self.pose not in ("lines", "fit"):
-            raise ValueError(f"pose must be 'lines' or 'fit', not '{self.pose}'")
+        if self.pose not in ("lines", "icp", "fit"):
+            raise ValueError(f"pose must be 'lines', 'icp' or 'fit', not '{self.pose}'")
         if not 0.0 <= self.pose_min_score <= 1.0 or self.pose_box_pad_px < 0:
             raise ValueError("pose_min_score must lie in [0, 1] and pose_box_pad_px be >= 0")
         if not 0.0 <= self.score_min <= 1.0:
@@ -64,6 +64,11 @@ class Arch:
     nms: float = 0.3
     max_regions: int = 5
     fine: str = ""                  # "" | "fine1": the 1 cm face-frame stage that rescores regions (fine.py)
+    members: int = 1                # classifiers averaged (members.py), from `retrain --members`
+
+    def __post_init__(self):
+        if not isinstance(self.members, int) or self.members < 1:
+            raise ValueError(f"members must be a whole number >= 1, not {self.members!r}")
 
     @property
     def grid_obj(self) -> Grid:

@@ -24,7 +24,7 @@ def build_networks(arch: Arch):
     from .classifier import build_classifier
     from .region_net import build_region_network
 
-    return build_region_network(arch), build_classifier(arch.classifier, arch.crop)
+    return build_region_network(arch), build_classifier(arch.classifier, arch.crop, arch.members)
 
 
 class FrcnnDetector:
@@ -62,12 +62,16 @@ class FrcnnDetector:
             self.torch.set_num_threads(config.threads)
         self._warned: set[str] = set()
         self._lines = None
+        # every face hypothesis, inner rows included: which of them is a pallet is this
+        # detector's call (its networks, then `ahead_veto`), not the classical reporting rule
         if config.pose == "lines":
             from pallet_bench_lines.detector import LinesConfig, LinesDetector
 
-            # every face hypothesis, inner rows included: which of them is a pallet is this
-            # detector's call (its networks, then `ahead_veto`), not lines' reporting rule
             self._lines = LinesDetector(LinesConfig(inner_view=False))
+        elif config.pose == "icp":
+            from pallet_bench_icp.detector import ICPConfig, ICPDetector
+
+            self._lines = ICPDetector(ICPConfig(inner_view=False))
 
     # --- field notes: the weights know what they were trained for; say so once when input leaves it
     def _warn_once(self, key: str, msg: str) -> None:

@@ -9,6 +9,10 @@ The epoch is chosen on a validation fold of PDT #train held out *by file blocks*
 
     python -m pallet_bench_frcnn.retrain --base plugins/pallet_bench_frcnn/weights/frcnn_fast.pt \\
         --dataset 'pdt:../shared/datasets/pdt#train,sim:standard,sim:hard' --out W.pt --seed 0
+
+With `--members K` it trains K classifiers from seeds seed..seed+K-1 on the same region
+images and stores their mean (members.py); with `--last` the final epoch is kept instead
+of the best one, so the validation figure stays a held-out one.
 """
 from __future__ import annotations
 
@@ -84,6 +88,47 @@ def frame_accuracy(clf, crops, owner, frames) -> dict:
             "pos": int(pos.sum()), "neg_flagged": int((flagged & ~pos).sum()), "neg": int((~pos).sum())}
 
 
+def train_classifiers(arch, xs, ys, validate, *, seed: int, epochs: int, members: int = 1, last: bool = False,
+                      neg_weight: float = 2.0, weight_decay: float = 1e-3, plain: bool = False):
+    """Train `members` classifiers of `arch` on region images (xs, ys), member k from seed
+    seed + k, side by side epoch by epoch; `validate(classifier) -> {"accuracy": ..}` scores
+    them together (their mean, members.py) after every epoch. Returns (the state_dict of the
+    best epoch, or of the last with `last`; the per-epoch log; that epoch's number)."""
+    import torch
+
+    from .classifier import build_classifier
+    from .members import MeanOfMembers
+    from .train import sample_epoch
+
+    nets, opts, gens = [], [], []
+    for k in range(members):
+        if members > 1:
+            # Each member from its own seed, so a run with --cache (no mining drew from torch's
+            # generator) trains the same members. A single classifier keeps the generator as
+            # mining left it: that is how the shipped single-classifier weights were made.
+            torch.manual_seed(seed + k)
+        nets.append(build_classifier(arch.classifier, arch.crop))
+        opts.append(torch.optim.AdamW(nets[-1].parameters(), lr=2e-3, weight_decay=weight_decay))
+        gens.append(torch.Generator().manual_seed((seed + k) * 1000 + 501))
+    clf = nets[0] if members == 1 else MeanOfMembers(nets)
+    # A wrongly flagged empty frame is the error that does not generalise: weight negatives up.
+    w = torch.tensor([neg_weight, 1.0])
+    log, best = [], None
+    for epoch in range(epochs):
+        losses = []
+        for net, opt, g in zip(nets, opts, gens):
+            for grp in opt.param_groups:
+                grp["lr"] = 2e-3 * 0.5 * (1 + np.cos(np.pi * epoch / epochs))
+            losses.append(sample_epoch(net, opt, xs, ys, g, augment=None if plain else augment_crops,
+                                       weight=None if plain else w))
+        v = validate(clf)
+        log.append({"epoch": epoch + 1, "loss": round(float(np.mean(losses)), 5), **v})
+        print(json.dumps(log[-1]), file=sys.stderr)
+        if best is None or v["accuracy"] > best[0] or last:
+            best = (v["accuracy"], epoch + 1, {k: t.clone() for k, t in clf.state_dict().items()})
+    return best[2], log, best[1]
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--base", required=True, help="weights file whose region network is kept")
@@ -98,18 +143,21 @@ def main(argv=None) -> int:
     p.add_argument("--weight-decay", type=float, default=1e-3)
     p.add_argument("--plain", action="store_true",
                    help="the original recipe for comparison: no region-image augmentation, unweighted loss")
+    p.add_argument("--members", type=int, default=1, help="classifiers from seeds seed..seed+K-1, averaged")
+    p.add_argument("--last", action="store_true",
+                   help="keep the final epoch (default: the best on the validation fold)")
     p.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
+    if args.members < 1 or args.epochs < 1:
+        p.error("--members and --epochs must be >= 1")
 
     import torch
 
     from . import weights as wfile
-    from .classifier import build_classifier
     from .config import Arch
     from .crops import build_crop_set
     from .data import load_frames
     from .detector import build_networks
-    from .train import sample_epoch
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
@@ -144,39 +192,30 @@ def main(argv=None) -> int:
     print(f"{len(ys)} region images ({int(ys.sum())} positive), mined in {time.perf_counter() - t0:.0f} s",
           file=sys.stderr)
 
-    clf = build_classifier(arch.classifier, arch.crop)
-    opt = torch.optim.AdamW(clf.parameters(), lr=2e-3, weight_decay=args.weight_decay)
-    # A wrongly flagged empty frame is the error that does not generalise: weight negatives up.
-    w = torch.tensor([args.neg_weight, 1.0])
-    g = torch.Generator().manual_seed(args.seed * 1000 + 501)
-    log, best = [], None
-    for epoch in range(args.epochs):
-        for grp in opt.param_groups:
-            grp["lr"] = 2e-3 * 0.5 * (1 + np.cos(np.pi * epoch / args.epochs))
-        loss = sample_epoch(clf, opt, xs, ys, g, augment=None if args.plain else augment_crops,
-                            weight=None if args.plain else w)
-        v = frame_accuracy(clf, vcrops, vowner, val)
-        log.append({"epoch": epoch + 1, "loss": round(loss, 5), **v})
-        print(json.dumps(log[-1]), file=sys.stderr)
-        if best is None or v["accuracy"] > best[0]:
-            best = (v["accuracy"], epoch + 1, {k: t.clone() for k, t in clf.state_dict().items()})
+    state, log, chosen = train_classifiers(
+        arch, xs, ys, lambda clf: frame_accuracy(clf, vcrops, vowner, val), seed=args.seed, epochs=args.epochs,
+        members=args.members, last=args.last, neg_weight=args.neg_weight, weight_decay=args.weight_decay,
+        plain=args.plain)
 
     meta = dict(base["meta"])
+    meta["arch"] = dict(meta["arch"], members=args.members)
     meta.update({
         "dataset": args.dataset, "seed": args.seed,
         "command": "python -m pallet_bench_frcnn.retrain " + " ".join(
             f"{a}" if a.startswith("--") else repr(a) for a in (argv if argv is not None else sys.argv[1:])),
         "trained_for": dict(sensor, note=f"region network: {base['meta'].get('dataset')}; classifier: {args.dataset}"),
         "classifier_retrain": {"base": str(args.base), "base_sha256": wfile.sha256(Path(args.base)),
-                               "chosen_epoch": best[1], "validation": "PDT #train blocks b%4==2, (b//4)%2==0",
+                               "chosen_epoch": chosen, "members": args.members,
+                               "epoch_rule": "last" if args.last else "best on the validation fold",
+                               "validation": "PDT #train blocks b%4==2, (b//4)%2==0",
                                "log": log, "samples": int(len(ys)), "positives": int(ys.sum()),
                                "seconds": round(time.perf_counter() - t0, 1)},
     })
     # The region network's face range is PDT's; the detector's range warning uses it.
     meta["trained_for"]["face_range_m"] = base["meta"]["trained_for"].get("face_range_m")
-    digest = wfile.save(Path(args.out), meta, base["region"], best[2])
-    print(json.dumps({"weights": args.out, "sha256": digest, "chosen_epoch": best[1],
-                      "validation": log[best[1] - 1]}, indent=2))
+    digest = wfile.save(Path(args.out), meta, base["region"], state)
+    print(json.dumps({"weights": args.out, "sha256": digest, "chosen_epoch": chosen,
+                      "validation": log[chosen - 1]}, indent=2))
     return 0
 
 
