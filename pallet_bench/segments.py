@@ -512,13 +512,13 @@ def inner_row_cost(points: np.ndarray, c: np.ndarray, d: np.ndarray, model: Face
     of them (`blocks_ahead`). One stray return is clutter; 0 for a pallet's front face, 1 for
     an inner row of a pallet seen whole (e.g. of one that shows the sensor its other side).
     `by_x`: `sort_by_x(points)`, where the caller has it."""
-    centres = _block_centres(model)
+    centres = block_centres(model)
     n = blocks_ahead(points, c, d, centres, model.row_spacing, radius, by_x)
     return np.maximum(n - 1, 0) / (len(centres) - 1)
 
 
 @functools.lru_cache(maxsize=16)
-def _block_centres(model: FaceModel) -> np.ndarray:
+def block_centres(model: FaceModel) -> np.ndarray:
     """The block centres along a face model (read-only: shared between calls)."""
     centres = model.block_intervals().mean(axis=1)
     centres.flags.writeable = False

@@ -255,3 +255,56 @@ def test_region_lookup_is_searchsorted(margin):
         assert np.array_equal(lookup(t.reshape(2, -1)).ravel(), want)      # (2D, as the beams come)
         odd = np.array([np.nan, np.inf, -np.inf])       # codes[0] == codes[-1]: no region either way
         assert np.array_equal(lookup(odd), 4 * codes[edges.searchsorted(odd)])
+
+
+def _aside(det, scan, c, d, res):
+    cfg = det.config
+    with np.errstate(all="ignore"):
+        beams = _Beams(scan, cfg.max_range).cluster(cfg.jump_min, cfg.jump_ratio)
+        return det._block_aside(beams, FACE_800, np.array(c, float), np.array(d, float), np.array(res, float))
+
+
+def test_a_face_one_block_aside_takes_its_twins_pose():
+    """`_block_aside`: of two faces in line one block spacing apart, both plausible, the one
+    with fewer returns a row of blocks behind its blocks (the shifted one: the inner row
+    stands behind two of its three) takes the other's pose; its score stays."""
+    face = face_pose(1.6, 10.0, 30.0)                # oblique: the inner rows show through the openings
+    scan = scan_of(pallet_scene(face), noisy=False)
+    along = np.array([-np.sin(face[2]), np.cos(face[2])])
+    true, shifted = face[:2], face[:2] + 0.35 * along
+    _, det = load_detector("lines")
+    c2, d2 = _aside(det, scan, [shifted, true], [along, along], [0.5, 1.2])
+    assert np.allclose(c2, [true, true]) and np.allclose(d2, [along, along])
+    # the twin too poor (residual beyond aside_margin = 1 of the face's), or the check off: unchanged
+    c2, _ = _aside(det, scan, [shifted, true], [along, along], [0.5, 1.6])
+    assert np.allclose(c2, [shifted, true])
+    c2, _ = _aside(load_detector("lines", {"aside_margin": 0.0})[1], scan, [shifted, true], [along, along], [0.5, 1.2])
+    assert np.allclose(c2, [shifted, true])
+    # two faces that are not one block apart are left alone
+    c2, _ = _aside(det, scan, [face[:2] + 0.6 * along, true], [along, along], [0.5, 1.2])
+    assert np.allclose(c2, [face[:2] + 0.6 * along, true])
+    from pallet_bench.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="aside_margin must be >= 0"):
+        load_detector("lines", {"aside_margin": -1.0})
+
+
+def test_lines_keeps_the_face_it_put_a_block_aside_on_pdt(pdt_dir):
+    """PDT #train scans where the best `lines` detection was the face one block (0.33-0.41 m)
+    aside along its line: with the check (`aside_margin`, default 1) every one lies within
+    0.1 m of the label, and without it most do not."""
+    from pallet_bench.sources import open_dataset
+
+    frames = {"Class1/Scan17": 0, "Class1/Scan138": 0, "Class1/Scan162": 1, "Class1/Scan165": 2,
+              "Class1/Scan169": 2}
+    seqs = [s for s in open_dataset(f"pdt:{pdt_dir}#class1").sequences() if s.name in frames]
+    assert len(seqs) == len(frames)
+    on, off = load_detector("lines")[1], load_detector("lines", {"aside_margin": 0.0})[1]
+
+    def error(det, seq):
+        label = seq.truth.in_sensor_frame(frames[seq.name])[0]
+        best = max(det.detect(seq.scans[frames[seq.name]]), key=lambda d: d.score)
+        return float(np.hypot(best.x - label[0], best.y - label[1]))
+
+    assert all(error(on, s) < 0.1 for s in seqs)
+    assert sum(error(off, s) > 0.3 for s in seqs) >= 4

@@ -16,7 +16,10 @@ Steps per scan (docs/detectors.md draws them):
    800 row of a pallet showing its 1200 side) is another, and such an inner row is
    reported only if the row in front of it is seen within `max_view_deg` (`inner_view`);
 6. the score is a logistic of the check's features (weights fitted by
-   `python -m pallet_bench_lines.fit`); overlapping faces keep the best.
+   `python -m pallet_bench_lines.fit`);
+7. a face with a twin one block aside on its line, nearly as good, whose blocks have more
+   returns a row of blocks behind them takes the twin's pose (`aside_margin`); overlapping
+   faces keep the best.
 """
 from __future__ import annotations
 
@@ -35,7 +38,9 @@ from pallet_bench.pallet import (
 from pallet_bench.scan import Scan
 from pallet_bench.segments import (
     beam_offsets,
+    block_centres,
     block_pair_proposals,
+    blocks_ahead,
     both_ends,
     breakpoint_array,
     face_beams,
@@ -98,6 +103,9 @@ class LinesConfig:
     w_ahead: float = 2.0                # residual weight: blocks beyond one with another block 0.53 m in front, per block
     ahead_radius: float = 0.06          # a return this close to where that block would be counts
     inner_view: bool = True             # a face with a row ahead is reported only if that row is seen within max_view_deg
+    # a face's twin one block aside on its line (within this residual of it) whose blocks have
+    # more returns one row behind them gives the face its pose (0: off; `_block_aside`)
+    aside_margin: float = 1.0
     width_tol: float = 0.015            # block widths within this of a profile's cost nothing
     alike_block: float = 0.082          # the second profile: every block this wide (PDT's pallets at scan height)
     view_soft_deg: float = 50.0         # view angle (ray to the face vs its normal) that starts to cost
@@ -121,6 +129,7 @@ class LinesConfig:
             (min(self.block_slack, self.edge_margin, self.ahead_radius, self.width_tol, self.alike_block,
                  self.refine_margin) >= 0,
              "block_slack, edge_margin, ahead_radius, width_tol, alike_block and refine_margin must be >= 0"),
+            (self.aside_margin >= 0, "aside_margin must be >= 0 (0 turns the check off)"),
             (1 <= self.min_blocks <= 3, "min_blocks must be 1, 2 or 3 (a face has three blocks)"),
             (self.samples >= 8, "samples must be >= 8 (beams judged per face)"),
             (self.max_refine >= 1 and self.refine_iterations >= 0, "max_refine must be >= 1, refine_iterations >= 0"),
@@ -162,7 +171,8 @@ class LinesDetector:
             score = 1.0 / (1.0 + np.exp((res - cfg.score_offset) / cfg.score_scale))
             # hopeless hypotheses (score < 0.001) are not worth the suppression's loops
             keep = score >= MIN_SCORE
-            scores.append(score[keep]), cs.append(c[keep]), ds.append(d[keep])
+            c, d = self._block_aside(beams, model, c[keep], d[keep], res[keep])
+            scores.append(score[keep]), cs.append(c), ds.append(d)
         if len(scores) == 1:        # one face model (the default): nothing to join
             return self._suppress(scores[0], cs[0], ds[0])
         return self._suppress(np.concatenate(scores), np.concatenate(cs), np.concatenate(ds))
@@ -411,6 +421,43 @@ class LinesDetector:
         return c2.view(np.float64).reshape(-1, 2), u2.view(np.float64).reshape(-1, 2), valid
 
     # -- overlap suppression ---------------------------------------------------------------
+    def _block_aside(self, beams: "_Beams", model: FaceModel, c: np.ndarray, d: np.ndarray,
+                     res: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The poses (K, 2), (K, 2) of K faces after the check for the face one block aside.
+
+        Another return on the face line one block spacing beyond an end block makes a
+        block/opening pattern of the face shifted by one block, with a residual as low as
+        the true face's (PDT #train: 10 of 783 found frames, 0.33-0.41 m off the label). The
+        two differ behind the face: a pallet's inner row of blocks stands one row spacing
+        behind each of its three blocks, so the shifted face has it behind two. Where a face
+        has such a twin (parallel, in line, one block spacing along it, residual within
+        `aside_margin` of its own) whose blocks have more returns one row behind them, the
+        face takes the twin's pose; its score stays, the suppression then merges the two."""
+        margin = self.config.aside_margin
+        K = len(c)
+        if K < 2 or margin <= 0:
+            return c, d
+        centres = block_centres(model)
+        step = float(centres[1] - centres[0])
+        off = c[None, :, :] - c[:, None, :]                       # (K, K, 2): face j from face i
+        along = np.abs(np.einsum("ijk,ik->ij", off, d))
+        across = np.abs(off[:, :, 1] * d[:, None, 0] - off[:, :, 0] * d[:, None, 1])
+        twin = ((np.abs(d @ d.T) > COS_5_DEG) & (np.abs(along - step) < 0.06) & (across < 0.05)
+                & (res[None, :] <= res[:, None] + margin))
+        rows = np.flatnonzero(twin.any(axis=1))
+        if rows.size == 0:
+            return c, d
+        # a negative spacing moves blocks_ahead's probes away from the sensor: the row behind
+        support = blocks_ahead(beams.xy[np.isfinite(beams.ranges)], c, d, centres, -model.row_spacing,
+                               self.config.ahead_radius)
+        c2, d2 = c.copy(), d.copy()
+        for i in rows.tolist():
+            js = np.flatnonzero(twin[i])
+            j = js[np.argmax(support[js])]
+            if support[j] > support[i]:
+                c2[i], d2[i] = c[j], d[j]
+        return c2, d2
+
     def _suppress(self, score: np.ndarray, c: np.ndarray, d: np.ndarray) -> list[Detection]:
         """One detection per face (scores (N,), centres (N, 2), directions (N, 2)): inner block
         rows are merged into the face in front of them, then overlapping faces keep the best
@@ -462,6 +509,7 @@ _RATIO_SIGN = np.array([[-1.0], [-1.0], [1.0], [1.0], [1.0]])   # block, open: 1
 _RATIO_BASE = np.array([[1.0], [1.0], [0.0], [0.0], [0.0]])
 AHEAD = FEATURES.index("ahead")
 SIN_10_DEG = float(np.sin(np.radians(10)))   # faces within 10 deg count as parallel
+COS_5_DEG = float(np.cos(np.radians(5)))     # twins one block aside: within 5 deg
 
 
 @functools.lru_cache(maxsize=8)
