@@ -51,8 +51,9 @@ def test_weights_with_members_load_and_score_as_their_mean(tmp_path):
         FrcnnDetector(FrcnnConfig(weights=str(path)))
 
 
-@pytest.mark.parametrize("members", [0, -1, 1.5, "two"])
+@pytest.mark.parametrize("members", [0, -1, 1.5, "two", True])
 def test_a_bad_member_count_in_the_metadata_is_one_config_error(members):
+    # True is an int to Python; a JSON `true` is not a member count (it would load as 1)
     meta = dict(ARCHS["fast"].to_meta(), members=members)
     with pytest.raises(ConfigError, match="members"):
         Arch.from_meta(meta)

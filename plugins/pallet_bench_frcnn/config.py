@@ -25,7 +25,8 @@ class FrcnnConfig:
     ahead_veto: bool = True
     # the face pose of a region: "lines", the best `lines` face hypothesis (its check of the
     # block/opening pattern on the beams) scoring >= pose_min_score inside the region, else
-    # the line fit of the region's points; "fit": always that fit. The fit alone slides a
+    # the line fit of the region's points; "icp": the same with the `icp` detector's
+    # hypotheses (and their score); "fit": always that fit. The fit alone slides a
     # face by a block when the region holds another block-like return on the face line
     # (PDT #train AP 0.930 -> 0.954 with "lines", sim:standard 0.642 -> 0.643; docs/frcnn.md).
     pose: str = "lines"
@@ -67,7 +68,8 @@ class Arch:
     members: int = 1                # classifiers averaged (members.py), from `retrain --members`
 
     def __post_init__(self):
-        if not isinstance(self.members, int) or self.members < 1:
+        # bool is an int to Python: a JSON `true` would otherwise load as one member
+        if not isinstance(self.members, int) or isinstance(self.members, bool) or self.members < 1:
             raise ValueError(f"members must be a whole number >= 1, not {self.members!r}")
 
     @property
