@@ -289,6 +289,26 @@ def test_a_face_one_block_aside_takes_its_twins_pose():
         load_detector("lines", {"aside_margin": -1.0})
 
 
+def test_the_face_aside_check_holds_mirrored_and_for_either_direction_sign():
+    """The same scene mirrored (pallet to the right, turned the other way, shifted face on
+    the other end) with the twin's direction reversed: the normal that `blocks_ahead` turns
+    towards the sensor, so the negated spacing probes behind the face whatever d's sign.
+    A face 8 cm off the line is no twin, though (with `ahead_radius` 0.1) it has more support."""
+    face = face_pose(1.6, -10.0, -30.0)
+    scan = scan_of(pallet_scene(face), noisy=False)
+    along = np.array([-np.sin(face[2]), np.cos(face[2])])
+    true, shifted = face[:2], face[:2] - 0.35 * along
+    _, det = load_detector("lines")
+    c2, d2 = _aside(det, scan, [shifted, true], [along, -along], [0.5, 1.2])
+    assert np.allclose(c2, [true, true]) and np.allclose(d2, [-along, -along])
+    normal = np.array([along[1], -along[0]])
+    wide = load_detector("lines", {"ahead_radius": 0.1})[1]
+    for side in (1, -1):
+        off_line = true + side * 0.08 * normal
+        c2, _ = _aside(wide, scan, [shifted, off_line], [along, along], [0.5, 1.2])
+        assert np.allclose(c2, [shifted, off_line]), side
+
+
 def test_lines_keeps_the_face_it_put_a_block_aside_on_pdt(pdt_dir):
     """PDT #train scans where the best `lines` detection was the face one block (0.33-0.41 m)
     aside along its line: with the check (`aside_margin`, default 1) every one lies within
