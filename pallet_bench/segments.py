@@ -473,13 +473,13 @@ def sort_by_x(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return points[order, 0], points[order, 1]
 
 
-def blocks_ahead(points: np.ndarray, c: np.ndarray, d: np.ndarray, block_centres: np.ndarray,
+def blocks_ahead(points: np.ndarray, c: np.ndarray, d: np.ndarray, along: np.ndarray,
                  spacing: float, radius: float, by_x: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """How many (P,) of a face's blocks have a return `spacing` in front of them, towards
     the sensor: for P faces (centres c (P, 2), unit directions d (P, 2) along the face, blocks
-    at `block_centres` (B,) along it) and the scan's valid `points` (M, 2), whether any
+    at `along` (B,) along it) and the scan's valid `points` (M, 2), whether any
     point lies within `radius` of each block moved by `spacing` along the face normal
-    that points to the sensor side.
+    that points to the sensor side (a negative `spacing`: behind the face, away from it).
 
     A pallet's front face has open floor in front of it (the forks come from there); a row
     of its inner blocks, or an 800 row of a pallet that shows the sensor its 1200 side,
@@ -490,8 +490,8 @@ def blocks_ahead(points: np.ndarray, c: np.ndarray, d: np.ndarray, block_centres
     n = d[:, ::-1] * _NEG_X                                         # (-dy, dx)
     n[np.add.reduce(n * c, axis=1) > 0] *= -1                       # towards the sensor
     # the probes (P, B), x and y apart (a trailing axis of 2 makes numpy loop in steps of 2)
-    qx = (c[:, :1] + block_centres * d[:, :1] + spacing * n[:, :1]).ravel()
-    qy = (c[:, 1:] + block_centres * d[:, 1:] + spacing * n[:, 1:]).ravel()
+    qx = (c[:, :1] + along * d[:, :1] + spacing * n[:, :1]).ravel()
+    qy = (c[:, 1:] + along * d[:, 1:] + spacing * n[:, 1:]).ravel()
     # each probe is compared only with the points in its strip of x +- radius (any point
     # will do, so the sort need not be stable)
     px, py = by_x if by_x is not None else sort_by_x(points)

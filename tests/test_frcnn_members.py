@@ -51,7 +51,7 @@ def test_weights_with_members_load_and_score_as_their_mean(tmp_path):
         FrcnnDetector(FrcnnConfig(weights=str(path)))
 
 
-@pytest.mark.parametrize("members", [0, -1, 1.5, "two", True])
+@pytest.mark.parametrize("members", [0, -1, 1.5, "two", True, 10**6])
 def test_a_bad_member_count_in_the_metadata_is_one_config_error(members):
     # True is an int to Python; a JSON `true` is not a member count (it would load as 1)
     meta = dict(ARCHS["fast"].to_meta(), members=members)
@@ -94,11 +94,16 @@ def test_member_training_is_reproducible_and_learns():
     assert all(torch.equal(a[f"members.1.{k}"], c[f"members.0.{k}"]) for k in build_classifier("tiny", 32).state_dict())
 
 
-@pytest.mark.parametrize("flag", [["--members", "0"], ["--epochs", "0"]])
+@pytest.mark.parametrize("flag", [["--members", "0"], ["--members", "1000"], ["--epochs", "0"]])
 def test_retrain_refuses_no_members_or_epochs_in_one_line(flag, capsys):
     from pallet_bench_frcnn.retrain import main
 
     with pytest.raises(SystemExit) as exc:
         main(["--base", "w.pt", "--dataset", "sim:smoke", "--out", "o.pt", *flag])
     assert exc.value.code == 2
-    assert "must be >= 1" in capsys.readouterr().err
+    assert "--members must be 1..32 and --epochs >= 1" in capsys.readouterr().err
+
+
+def test_train_classifiers_refuses_no_members():
+    with pytest.raises(ValueError, match="members >= 1"):
+        train_classifiers(ARCHS["fast"], *_crops(8), lambda clf: {"accuracy": 0.0}, seed=0, epochs=1, members=0)

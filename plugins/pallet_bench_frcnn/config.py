@@ -46,6 +46,9 @@ class FrcnnConfig:
             raise ValueError(f"threads must be >= 0 (0 = torch's own setting), not {self.threads}")
 
 
+MAX_MEMBERS = 32   # classifiers one weights file may ask for (each is built before its weights load)
+
+
 @dataclass(frozen=True)
 class Arch:
     """Everything that shapes the two networks and their input."""
@@ -69,8 +72,8 @@ class Arch:
 
     def __post_init__(self):
         # bool is an int to Python: a JSON `true` would otherwise load as one member
-        if not isinstance(self.members, int) or isinstance(self.members, bool) or self.members < 1:
-            raise ValueError(f"members must be a whole number >= 1, not {self.members!r}")
+        if not isinstance(self.members, int) or isinstance(self.members, bool) or not 1 <= self.members <= MAX_MEMBERS:
+            raise ValueError(f"members must be a whole number from 1 to {MAX_MEMBERS}, not {self.members!r}")
 
     @property
     def grid_obj(self) -> Grid:

@@ -17,6 +17,7 @@ of the best one, so the validation figure stays a held-out one.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import re
 import sys
@@ -24,6 +25,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from .config import MAX_MEMBERS
 
 _PDT_FILE = re.compile(r"Class([12])/Scan(\d+)$")
 
@@ -100,6 +103,8 @@ def train_classifiers(arch, xs, ys, validate, *, seed: int, epochs: int, members
     from .members import MeanOfMembers
     from .train import sample_epoch
 
+    if members < 1 or epochs < 1:
+        raise ValueError(f"need members >= 1 and epochs >= 1, not {members} and {epochs}")
     nets, opts, gens = [], [], []
     for k in range(members):
         if members > 1:
@@ -148,8 +153,8 @@ def main(argv=None) -> int:
                    help="keep the final epoch (default: the best on the validation fold)")
     p.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
-    if args.members < 1 or args.epochs < 1:
-        p.error("--members and --epochs must be >= 1")
+    if not 1 <= args.members <= MAX_MEMBERS or args.epochs < 1:
+        p.error(f"--members must be 1..{MAX_MEMBERS} and --epochs >= 1")
 
     import torch
 
@@ -164,7 +169,9 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     base = wfile.load(Path(args.base))
     arch = Arch.from_meta(base["meta"]["arch"])
-    region, _ = build_networks(arch)
+    # one classifier is built beside the region network whatever the base holds: building
+    # draws from torch's generator, and the shipped weights were made after exactly this draw
+    region, _ = build_networks(dataclasses.replace(arch, members=1))
     region.load_state_dict(base["region"])
     region.eval()
     frames, sensor = load_frames(args.dataset, seed=args.seed)
@@ -213,7 +220,8 @@ def main(argv=None) -> int:
     })
     # The region network's face range is PDT's; the detector's range warning uses it.
     meta["trained_for"]["face_range_m"] = base["meta"]["trained_for"].get("face_range_m")
-    digest = wfile.save(Path(args.out), meta, base["region"], state)
+    # a base's fine stage (fine.py) rescores the fitted faces, not the classifier's output: kept
+    digest = wfile.save(Path(args.out), meta, base["region"], state, base.get("fine"))
     print(json.dumps({"weights": args.out, "sha256": digest, "chosen_epoch": chosen,
                       "validation": log[chosen - 1]}, indent=2))
     return 0
