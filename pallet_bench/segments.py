@@ -28,6 +28,35 @@ def keep_apart(order: list[int], x: list[float], y: list[float], min_dist2: floa
     return kept
 
 
+SIN_10_DEG = float(np.sin(np.radians(10)))   # faces within 10 deg count as parallel
+
+
+def merge_rows_behind(score: list[float], x: list[float], y: list[float], dx: list[float], dy: list[float],
+                      nx: list[float], ny: list[float], alive: list[bool], nearest_first: list[int]) -> None:
+    """Seen obliquely, a pallet's middle and back rows of blocks show the face's pattern one
+    and two row depths (0.53 m, 1.06 m) further from the sensor: they are the same pallet.
+    For a detector's few faces as plain lists (centres x, y; directions dx, dy along them;
+    normals nx, ny turned to the sensor), visited in `nearest_first` order: every live face
+    parallel to a live face i (within 10 deg), 0.35-1.25 m behind it and within 0.2 m of its
+    centre along it is merged into i, which keeps the better score. Updates `score` and
+    `alive` in place."""
+    N = len(score)
+
+    def behind(i: int, j: int) -> bool:
+        ex, ey = x[j] - x[i], y[j] - y[i]
+        depth = -(ex * nx[i] + ey * ny[i])
+        return (abs(dx[j] * dy[i] - dy[j] * dx[i]) < SIN_10_DEG and 0.35 < depth < 1.25
+                and abs(ex * dx[i] + ey * dy[i]) < 0.2)
+
+    for i in nearest_first:
+        if alive[i]:
+            inner = [j for j in range(N) if j != i and alive[j] and behind(i, j)]
+            if inner:
+                score[i] = max(score[i], max(score[j] for j in inner))
+                for j in inner:
+                    alive[j] = False
+
+
 def point_ranges(xy: np.ndarray) -> np.ndarray:
     """Each point's distance (N,) from the sensor (NaN rows: NaN), as `breakpoint_array`
     and `nearest_index` compute it: a caller that needs both passes it to each (`r=`), and

@@ -379,3 +379,20 @@ def test_inner_view_keeps_oblique_faces(bearing):
         assert found and len(found) == len(other)
         for a, b in zip(found, other):
             assert (a.score, a.x, a.y, a.yaw) == pytest.approx((b.score, b.x, b.y, b.yaw), abs=1e-9)
+
+
+def test_icp_merges_the_inner_row_into_the_face_on_pdt(pdt_dir):
+    """PDT #train scans where `icp`'s best detection was the pallet's inner row, 0.56-0.63 m
+    behind the labelled face (before `merge_rows_behind` in its suppression): now the face,
+    within 0.2 m of the label."""
+    from pallet_bench.sources import open_dataset
+
+    names = ("Class1/Scan42", "Class1/Scan61", "Class1/Scan145")
+    seqs = [s for s in open_dataset(f"pdt:{pdt_dir}#class1").sequences() if s.name in names]
+    assert len(seqs) == len(names)
+    _, det = load_detector("icp")
+    for seq in seqs:
+        for t, scan in enumerate(seq.scans):
+            label = seq.truth.in_sensor_frame(t)[0]
+            best = max(det.detect(scan), key=lambda d: d.score)
+            assert np.hypot(best.x - label[0], best.y - label[1]) < 0.2, (seq.name, t)

@@ -58,3 +58,28 @@ def test_presorted_points_and_along_components_are_the_same_numbers():
     along = beams.cos[fb.idx] * d[:, :1] + beams.sin[fb.idx] * d[:, 1:]
     assert np.array_equal(fb.along, along)
     assert np.array_equal(fb.t, fb.along * fb.r_line - (d[:, :1] * c[:, :1] + d[:, 1:] * c[:, 1:]), equal_nan=True)
+
+
+def test_rows_behind_a_face_merge_into_it_nearest_first():
+    """`merge_rows_behind` (both classical detectors' suppression): a parallel face 0.35-1.25 m
+    behind a face and in line with it is the same pallet's inner row: merged, the face in
+    front keeping the better score; a face aside, turned, or in front is left alone."""
+    from pallet_bench.segments import merge_rows_behind
+
+    #          front      inner row   back row    0.3 m aside  turned 30 deg  another pallet
+    x = [2.0, 2.5275, 3.055, 2.5275, 2.5275, 4.0]
+    y = [0.0, 0.0, 0.0, 0.3, 0.05, 0.0]
+    turn = np.radians(30)
+    dx = [0.0, 0.0, 0.0, 0.0, -np.sin(turn), 0.0]
+    dy = [1.0, 1.0, 1.0, 1.0, np.cos(turn), 1.0]
+    nx, ny = [-1.0] * 6, [0.0] * 6                       # all face the sensor at the origin
+    nx[4], ny[4] = -np.cos(turn), -np.sin(turn)
+    score = [0.4, 0.9, 0.3, 0.8, 0.7, 0.6]
+    alive = [True] * 6
+    merge_rows_behind(score, x, y, dx, dy, nx, ny, alive, [0, 1, 3, 4, 2, 5])
+    assert alive == [True, False, False, True, True, True]
+    assert score == [0.9, 0.9, 0.3, 0.8, 0.7, 0.6]
+    # nearest first: the inner row, visited before the face, would take it in
+    alive, score = [True] * 2, [0.4, 0.9]
+    merge_rows_behind(score, x[:2], y[:2], dx[:2], dy[:2], nx[:2], ny[:2], alive, [0, 1])
+    assert alive == [True, False] and score == [0.9, 0.9]

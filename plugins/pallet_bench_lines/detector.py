@@ -49,6 +49,7 @@ from pallet_bench.segments import (
     inner_row_cost,
     is_full_circle,
     keep_apart,
+    merge_rows_behind,
     nearest_index,
     point_ranges,
     roll_seam,
@@ -472,24 +473,9 @@ class LinesDetector:
         flip = [-dy[i] * cx[i] + dx[i] * cy[i] > 0 for i in range(N)]
         nx = [dy[i] if flip[i] else -dy[i] for i in range(N)]
         ny = [-dx[i] if flip[i] else dx[i] for i in range(N)]
-
-        def behind(i: int, j: int) -> bool:
-            """Face j is a row of blocks behind face i: parallel, 0.35-1.25 m deeper, in line."""
-            ex, ey = cx[j] - cx[i], cy[j] - cy[i]
-            depth = -(ex * nx[i] + ey * ny[i])
-            return (abs(dx[j] * dy[i] - dy[j] * dx[i]) < SIN_10_DEG and 0.35 < depth < 1.25
-                    and abs(ex * dx[i] + ey * dy[i]) < 0.2)
-
         alive = [True] * N
-        # Seen obliquely, the middle and back rows show the same block pattern as the face, a
-        # row depth (0.53 m, 1.06 m) further from the sensor: they are the same pallet.
-        for i in np.hypot(c[:, 0], c[:, 1]).argsort(kind="stable").tolist():
-            if alive[i]:
-                inner = [j for j in range(N) if j != i and alive[j] and behind(i, j)]
-                if inner:
-                    score[i] = max(score[i], max(score[j] for j in inner))
-                    for j in inner:
-                        alive[j] = False
+        merge_rows_behind(score, cx, cy, dx, dy, nx, ny, alive,
+                          np.hypot(c[:, 0], c[:, 1]).argsort(kind="stable").tolist())
         order = sorted(range(N), key=lambda i: -score[i])      # stable: ties keep their order
         kept = keep_apart(order, cx, cy, self.config.nms_radius ** 2, alive)
         yaw = np.arctan2(ny, nx).tolist()
@@ -508,7 +494,6 @@ _RATIO_ROWS = [FEATURES.index(f) for f in ("block", "open", "front", "beyond", "
 _RATIO_SIGN = np.array([[-1.0], [-1.0], [1.0], [1.0], [1.0]])   # block, open: 1 - the share
 _RATIO_BASE = np.array([[1.0], [1.0], [0.0], [0.0], [0.0]])
 AHEAD = FEATURES.index("ahead")
-SIN_10_DEG = float(np.sin(np.radians(10)))   # faces within 10 deg count as parallel
 COS_5_DEG = float(np.cos(np.radians(5)))     # twins one block aside: within 5 deg
 
 
