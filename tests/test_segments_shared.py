@@ -79,7 +79,13 @@ def test_rows_behind_a_face_merge_into_it_nearest_first():
     merge_rows_behind(score, x, y, dx, dy, nx, ny, alive, [0, 1, 3, 4, 2, 5])
     assert alive == [True, False, False, True, True, True]
     assert score == [0.9, 0.9, 0.3, 0.8, 0.7, 0.6]
-    # nearest first: the inner row, visited before the face, would take it in
-    alive, score = [True] * 2, [0.4, 0.9]
-    merge_rows_behind(score, x[:2], y[:2], dx[:2], dy[:2], nx[:2], ny[:2], alive, [0, 1])
-    assert alive == [True, False] and score == [0.9, 0.9]
+    # the order matters in a chain: face 1 is 0.6 m behind face 0, face 2 0.9 m behind face 1
+    # but 1.5 m behind face 0; visited nearest first, 0 takes 1 in and 2 stays its own; had
+    # 1 gone first it would have taken 2, then 0 both. A face 0.2 m behind (3) is not a row.
+    x, y = [2.0, 2.6, 3.5, 2.2], [0.0] * 4
+    score, alive = [0.4, 0.9, 0.3, 0.5], [True] * 4
+    merge_rows_behind(score, x, y, [0.0] * 4, [1.0] * 4, [-1.0] * 4, [0.0] * 4, alive, [0, 3, 1, 2])
+    assert alive == [True, False, True, True] and score == [0.9, 0.9, 0.3, 0.5]
+    score, alive = [0.4, 0.9, 0.3, 0.5], [True] * 4
+    merge_rows_behind(score, x, y, [0.0] * 4, [1.0] * 4, [-1.0] * 4, [0.0] * 4, alive, [1, 0, 3, 2])
+    assert alive == [True, False, False, True] and score == [0.9, 0.9, 0.3, 0.5]
