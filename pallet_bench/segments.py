@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,6 +56,28 @@ def merge_rows_behind(score: list[float], x: list[float], y: list[float], dx: li
                 score[i] = max(score[i], max(score[j] for j in inner))
                 for j in inner:
                     alive[j] = False
+
+
+def suppress_faces(score: np.ndarray, c: np.ndarray, d: np.ndarray,
+                   nms_radius: float) -> list[tuple[float, float, float, float]]:
+    """One detection per face, for a classical detector's few faces (scores (N,), centres
+    (N, 2), unit directions (N, 2) along them; a NaN score is never kept): rows of blocks
+    behind a face merge into it (`merge_rows_behind`), then faces closer than `nms_radius`
+    keep the best score (`keep_apart`). Returns (score, x, y, yaw) of the kept faces, best
+    first; yaw is the face normal turned to the sensor. N is a handful: plain Python floats,
+    pairs judged only when the loops ask, cost less than numpy's calls on N x N arrays."""
+    s = score.tolist()
+    x, y, dx, dy = c[:, 0].tolist(), c[:, 1].tolist(), d[:, 0].tolist(), d[:, 1].tolist()
+    nx, ny = [-v for v in dy], list(dx)                   # the face normal (-dy, dx) ...
+    for i in range(len(s)):                               # ... turned towards the sensor
+        if nx[i] * x[i] + ny[i] * y[i] > 0:
+            nx[i], ny[i] = -nx[i], -ny[i]
+    alive = [math.isfinite(v) for v in s]
+    merge_rows_behind(s, x, y, dx, dy, nx, ny, alive, np.hypot(c[:, 0], c[:, 1]).argsort(kind="stable").tolist())
+    order = sorted(range(len(s)), key=lambda i: -s[i])     # stable: ties keep their order
+    kept = keep_apart(order, x, y, nms_radius ** 2, alive)
+    yaw = np.arctan2(ny, nx).tolist()
+    return [(s[i], x[i], y[i], yaw[i]) for i in kept]
 
 
 def point_ranges(xy: np.ndarray) -> np.ndarray:

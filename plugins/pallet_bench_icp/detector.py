@@ -34,9 +34,8 @@ from pallet_bench.errors import require
 from pallet_bench.pallet import BLOCK_DEPTH, FACE_800, PALLET_LENGTH, PALLET_WIDTH, block_rectangles
 from pallet_bench.scan import Scan
 from pallet_bench.segments import (FaceBeams, beam_offsets, beam_terms, block_pair_proposals, block_runs,
-                                   breakpoint_array, face_beams, face_regions, front_view_deg, is_full_circle, keep_apart,
-                                   merge_rows_behind,
-                                   roll_seam, sort_by_x)
+                                   breakpoint_array, face_beams, face_regions, front_view_deg, is_full_circle, roll_seam,
+                                   sort_by_x, suppress_faces)
 
 DEFAULT_THRESHOLD = 0.5
 BEYOND = 0.05            # metres beyond each end of the face that the beam check looks at
@@ -653,20 +652,11 @@ class ICPDetector:
         return np.where(ok & np.isfinite(res), res, np.inf)
 
     def _suppress(self, score, c, d) -> list[Detection]:
-        score, (x, y), (dx, dy) = score.tolist(), c.T.tolist(), d.T.tolist()   # a few faces: plain Python
-        nx, ny = [-v for v in dy], list(dx)                 # the face normal ...
-        for i in range(len(x)):                             # ... towards the sensor side
-            if nx[i] * x[i] + ny[i] * y[i] > 0:
-                nx[i], ny[i] = -nx[i], -ny[i]
-        yaw = np.arctan2(ny, nx).tolist()
-        alive = [math.isfinite(v) for v in score]
-        # an inner row fitted behind the face is the same pallet (as in `lines`): PDT #train,
-        # 20 of 787 found frames whose best detection was 0.56-0.63 m behind the label
-        merge_rows_behind(score, x, y, dx, dy, nx, ny, alive, np.hypot(c[:, 0], c[:, 1]).argsort(kind="stable").tolist())
-        # best first, ties in face order (scores are never NaN: an unfit face scores 0)
-        order = sorted(range(len(score)), key=lambda i: -score[i])
-        kept = keep_apart(order, x, y, self.config.nms_radius ** 2, alive)
-        return [Detection(score=score[i], x=x[i], y=y[i], yaw=yaw[i]) for i in kept]
+        """One detection per face, as in `lines` (`segments.suppress_faces`): an inner row
+        fitted behind a face merges into it, then overlapping faces keep the best. (An unfit
+        face scores 0, never NaN.)"""
+        return [Detection(score=s, x=x, y=y, yaw=yaw)
+                for s, x, y, yaw in suppress_faces(score, c, d, self.config.nms_radius)]
 
 
 def _cell_sums(B: int) -> np.ndarray:

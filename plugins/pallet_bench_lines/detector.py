@@ -48,11 +48,10 @@ from pallet_bench.segments import (
     front_view_deg,
     inner_row_cost,
     is_full_circle,
-    keep_apart,
-    merge_rows_behind,
     nearest_index,
     point_ranges,
     roll_seam,
+    suppress_faces,
 )
 
 DEFAULT_THRESHOLD = 0.5
@@ -219,7 +218,7 @@ class LinesDetector:
         feats[live, WIDTHS] = self._widths(beams, model, c, d, live)
         # and so does the look ahead of the face: a row of blocks in front of it (one stray
         # return ahead of one block is chance, clutter; two or more make a row)
-        feats[live, AHEAD] = inner_row_cost(beams.xy[np.isfinite(beams.ranges)], c[live], d[live], model,
+        feats[live, AHEAD] = inner_row_cost(beams.valid_xy, c[live], d[live], model,
                                             cfg.ahead_radius)
         if cfg.inner_view:
             # a face with a row of blocks in front of it is an inner row: the pallet's face is
@@ -449,7 +448,7 @@ class LinesDetector:
         if rows.size == 0:
             return c, d
         # a negative spacing moves blocks_ahead's probes away from the sensor: the row behind
-        support = blocks_ahead(beams.xy[np.isfinite(beams.ranges)], c, d, centres, -model.row_spacing,
+        support = blocks_ahead(beams.valid_xy, c, d, centres, -model.row_spacing,
                                self.config.ahead_radius)
         c2, d2 = c.copy(), d.copy()
         for i in rows.tolist():
@@ -460,26 +459,10 @@ class LinesDetector:
         return c2, d2
 
     def _suppress(self, score: np.ndarray, c: np.ndarray, d: np.ndarray) -> list[Detection]:
-        """One detection per face (scores (N,), centres (N, 2), directions (N, 2)): inner block
-        rows are merged into the face in front of them, then overlapping faces keep the best
-        score. N is a handful (at most `max_refine` per face model): plain Python floats,
-        pairs judged only when the loops ask, cost less than numpy's calls on N x N arrays."""
-        N = len(score)
-        if N == 0:
-            return []
-        score = score.tolist()
-        cx, cy, dx, dy = c[:, 0].tolist(), c[:, 1].tolist(), d[:, 0].tolist(), d[:, 1].tolist()
-        # the face normal (-dy, dx), turned towards the sensor
-        flip = [-dy[i] * cx[i] + dx[i] * cy[i] > 0 for i in range(N)]
-        nx = [dy[i] if flip[i] else -dy[i] for i in range(N)]
-        ny = [-dx[i] if flip[i] else dx[i] for i in range(N)]
-        alive = [True] * N
-        merge_rows_behind(score, cx, cy, dx, dy, nx, ny, alive,
-                          np.hypot(c[:, 0], c[:, 1]).argsort(kind="stable").tolist())
-        order = sorted(range(N), key=lambda i: -score[i])      # stable: ties keep their order
-        kept = keep_apart(order, cx, cy, self.config.nms_radius ** 2, alive)
-        yaw = np.arctan2(ny, nx).tolist()
-        return [Detection(score=score[i], x=cx[i], y=cy[i], yaw=yaw[i]) for i in kept]
+        """One detection per face: inner block rows merge into the face in front of them,
+        then overlapping faces keep the best score (`segments.suppress_faces`)."""
+        return [Detection(score=s, x=x, y=y, yaw=yaw)
+                for s, x, y, yaw in suppress_faces(score, c, d, self.config.nms_radius)]
 
 
 WIDTHS = FEATURES.index("widths")
@@ -731,6 +714,11 @@ class _Beams:
         np.multiply(r, self.cos, out=self.xy[:, 0])
         np.multiply(r, self.sin, out=self.xy[:, 1])
         self.z = self.xy[:, 0] + 1j * self.xy[:, 1]     # the points as complex numbers x + iy
+
+    @functools.cached_property
+    def valid_xy(self) -> np.ndarray:
+        """The points of the beams with a return (M, 2): once per scan, for every face model."""
+        return self.xy[np.isfinite(self.ranges)]
 
     def cluster(self, jump_min: float, jump_ratio: float) -> "_Beams":
         """The breakpoint clusters' extents (first to last point), point counts and points
