@@ -61,17 +61,17 @@ class FrcnnDetector:
         if config.threads:
             self.torch.set_num_threads(config.threads)
         self._warned: set[str] = set()
-        self._lines = None
+        self._pose_source = None
         # every face hypothesis, inner rows included: which of them is a pallet is this
         # detector's call (its networks, then `ahead_veto`), not the classical reporting rule
         if config.pose == "lines":
             from pallet_bench_lines.detector import LinesConfig, LinesDetector
 
-            self._lines = LinesDetector(LinesConfig(inner_view=False))
+            self._pose_source = LinesDetector(LinesConfig(inner_view=False))
         elif config.pose == "icp":
             from pallet_bench_icp.detector import ICPConfig, ICPDetector
 
-            self._lines = ICPDetector(ICPConfig(inner_view=False))
+            self._pose_source = ICPDetector(ICPConfig(inner_view=False))
 
     # --- field notes: the weights know what they were trained for; say so once when input leaves it
     def _warn_once(self, key: str, msg: str) -> None:
@@ -136,11 +136,11 @@ class FrcnnDetector:
         return out
 
     def _poses(self, scan: Scan, points: np.ndarray, boxes: np.ndarray) -> list:
-        """Each region's face (x, y, yaw) or None: the best `lines` hypothesis inside the
-        box when `pose` is "lines" and one scores enough, else the fit of its points."""
+        """Each region's face (x, y, yaw) or None: the best hypothesis of the `pose` detector
+        (`lines` or `icp`) inside the box when one scores enough, else the fit of its points."""
         if not len(boxes):
             return []
-        hyps = self._lines.detect(scan) if self._lines is not None else []
+        hyps = self._pose_source.detect(scan) if self._pose_source is not None else []
         hyps = [h for h in hyps if h.score >= self.config.pose_min_score and h.yaw is not None]
         if hyps:
             rc = self.grid.to_pixel(np.array([(h.x, h.y) for h in hyps], np.float64))

@@ -129,7 +129,7 @@ def train_classifiers(arch, xs, ys, validate, *, seed: int, epochs: int, members
         v = validate(clf)
         log.append({"epoch": epoch + 1, "loss": round(float(np.mean(losses)), 5), **v})
         print(json.dumps(log[-1]), file=sys.stderr)
-        if best is None or v["accuracy"] > best[0] or last:
+        if epoch == epochs - 1 if last else best is None or v["accuracy"] > best[0]:
             best = (v["accuracy"], epoch + 1, {k: t.clone() for k, t in clf.state_dict().items()})
     return best[2], log, best[1]
 
