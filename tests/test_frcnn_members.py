@@ -107,3 +107,43 @@ def test_retrain_refuses_no_members_or_epochs_in_one_line(flag, capsys):
 def test_train_classifiers_refuses_no_members():
     with pytest.raises(ValueError, match="members >= 1"):
         train_classifiers(ARCHS["fast"], *_crops(8), lambda clf: {"accuracy": 0.0}, seed=0, epochs=1, members=0)
+
+
+def test_retrain_no_validation_trains_on_the_fold_and_keeps_the_last_epoch(tmp_path, pdt_dir, capsys):
+    """`--no-validation`: the held-out fold's file (Class1 Scan21, block 2) joins the training
+    images, the final epoch is kept, and a cache mined with the fold held out is refused."""
+    import json
+    import os
+
+    from pallet_bench_frcnn.retrain import is_validation, main
+
+    root = tmp_path / "pdt"
+    for f in ["Class1/Scan1.txt", "Class1/Scan21.txt", "Class2/Scan1.txt", "DataSet565.mat",
+              "PalletImages/PalletWidth_Box250size.mat"]:
+        dst = root / "Pallet_Detection" / "AllData" / f
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        os.symlink(pdt_dir / "Pallet_Detection" / "AllData" / f, dst)
+    assert is_validation(f"pdt:{root}|Class1/Scan21") and not is_validation(f"pdt:{root}|Class1/Scan1")
+    base = wfile.shipped_path("fast")
+    common = ["--base", str(base), "--dataset", f"pdt:{root}", "--epochs", "2", "--copies", "0", "--threads", "1"]
+
+    def run(*extra):
+        out = tmp_path / f"w{len(list(tmp_path.glob('w*.pt')))}.pt"
+        code = main([*common, "--out", str(out), *extra])
+        return code, out, capsys.readouterr()
+
+    code, held_out, _ = run("--cache", str(tmp_path / "held.pt"))
+    assert code == 0
+    code, trained_on, _ = run("--no-validation")
+    assert code == 0
+    a = wfile.load(held_out)["meta"]["classifier_retrain"]
+    b = wfile.load(trained_on)["meta"]["classifier_retrain"]
+    assert a["epoch_rule"] == "best on the validation fold" and "accuracy" in a["log"][0]
+    assert b["epoch_rule"] == "last" and b["chosen_epoch"] == 2 and b["validation"] == "none (trained on)"
+    assert "accuracy" not in b["log"][0]
+    assert b["samples"] > a["samples"]          # Scan21's region images are trained on
+    code, _, io = run("--no-validation", "--cache", str(tmp_path / "held.pt"))
+    assert code == 2
+    err = [ln for ln in io.err.splitlines() if ln.startswith("error")]
+    assert len(err) == 1 and "held out" in err[0] and "Traceback" not in io.err
+    assert json.loads(io.out or "{}") == {}     # nothing written for the refused run

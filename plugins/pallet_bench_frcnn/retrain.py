@@ -12,7 +12,8 @@ The epoch is chosen on a validation fold of PDT #train held out *by file blocks*
 
 With `--members K` it trains K classifiers from seeds seed..seed+K-1 on the same region
 images and stores their mean (members.py); with `--last` the final epoch is kept instead
-of the best one, so the validation figure stays a held-out one.
+of the best one, so the validation figure stays a held-out one; with `--no-validation` the
+fold is trained on too (more real scenes) and the final epoch is kept.
 """
 from __future__ import annotations
 
@@ -74,6 +75,8 @@ def frame_scores(region, frames, arch):
             boxes = region([img])[0]["boxes"]
             crops.append(crop_regions(img, boxes, arch.crop))
             owner += [i] * boxes.shape[0]
+    if not crops:
+        return torch.zeros((0, 1, arch.crop, arch.crop)), np.zeros(0, np.int64)
     return torch.cat(crops), np.array(owner, np.int64)
 
 
@@ -130,7 +133,7 @@ def train_classifiers(arch, xs, ys, validate, *, seed: int, epochs: int, members
         log.append({"epoch": epoch + 1, "loss": round(float(np.mean(losses)), 5), **v})
         print(json.dumps(log[-1]), file=sys.stderr)
         if epoch == epochs - 1 if last else best is None or v["accuracy"] > best[0]:
-            best = (v["accuracy"], epoch + 1, {k: t.clone() for k, t in clf.state_dict().items()})
+            best = (v.get("accuracy"), epoch + 1, {k: t.clone() for k, t in clf.state_dict().items()})
     return best[2], log, best[1]
 
 
@@ -151,10 +154,14 @@ def main(argv=None) -> int:
     p.add_argument("--members", type=int, default=1, help="classifiers from seeds seed..seed+K-1, averaged")
     p.add_argument("--last", action="store_true",
                    help="keep the final epoch (default: the best on the validation fold)")
+    p.add_argument("--no-validation", action="store_true",
+                   help="train on the validation fold too and keep the final epoch (implies --last)")
     p.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
     if not 1 <= args.members <= MAX_MEMBERS or args.epochs < 1:
         p.error(f"--members must be 1..{MAX_MEMBERS} and --epochs >= 1")
+    if args.no_validation:
+        args.last = True   # nothing is held out to choose an epoch with
 
     import torch
 
@@ -177,13 +184,20 @@ def main(argv=None) -> int:
     frames, sensor = load_frames(args.dataset, seed=args.seed)
     frames = [f for i, f in enumerate(frames)
               if f.group.startswith("pdt:") or i % args.sim_stride == 0]
-    val = [f for f in frames if is_validation(f.group)]
-    train = [f for f in frames if not is_validation(f.group)]
+    held = (lambda g: False) if args.no_validation else is_validation
+    val = [f for f in frames if held(f.group)]
+    train = [f for f in frames if not held(f.group)]
     print(f"train {len(train)} frames ({sum(len(f.faces) > 0 for f in train)} with a pallet), "
           f"validation {len(val)} PDT frames", file=sys.stderr)
     cache = Path(args.cache) if args.cache else None
     if cache is not None and cache.is_file():
-        xs, ys, vcrops, vowner = torch.load(cache, weights_only=True).values()
+        saved = torch.load(cache, weights_only=True)
+        # a cache mined without the fold holds other training images: never mix the two
+        if bool(saved.get("no_validation", False)) != args.no_validation:
+            print(f"error: --cache {cache} was mined {'with' if args.no_validation else 'without'} a validation "
+                  f"fold held out; use another --cache file", file=sys.stderr)
+            return 2
+        xs, ys, vcrops, vowner = (saved[k] for k in ("xs", "ys", "vcrops", "vowner"))
         vowner = vowner.numpy()
     else:
         # Real scenes get augmented copies (more varied PDT negatives); the simulator is varied already.
@@ -195,12 +209,14 @@ def main(argv=None) -> int:
         xs, ys = torch.cat([q[0] for q in parts]), torch.cat([q[1] for q in parts])
         vcrops, vowner = frame_scores(region, val, arch)
         if cache is not None:
-            torch.save({"xs": xs, "ys": ys, "vcrops": vcrops, "vowner": torch.from_numpy(vowner)}, cache)
+            torch.save({"xs": xs, "ys": ys, "vcrops": vcrops, "vowner": torch.from_numpy(vowner),
+                        "no_validation": torch.tensor(args.no_validation)}, cache)
     print(f"{len(ys)} region images ({int(ys.sum())} positive), mined in {time.perf_counter() - t0:.0f} s",
           file=sys.stderr)
 
     state, log, chosen = train_classifiers(
-        arch, xs, ys, lambda clf: frame_accuracy(clf, vcrops, vowner, val), seed=args.seed, epochs=args.epochs,
+        arch, xs, ys, (lambda clf: frame_accuracy(clf, vcrops, vowner, val)) if val else (lambda clf: {}),
+        seed=args.seed, epochs=args.epochs,
         members=args.members, last=args.last, neg_weight=args.neg_weight, weight_decay=args.weight_decay,
         plain=args.plain)
 
@@ -214,7 +230,8 @@ def main(argv=None) -> int:
         "classifier_retrain": {"base": str(args.base), "base_sha256": wfile.sha256(Path(args.base)),
                                "chosen_epoch": chosen, "members": args.members,
                                "epoch_rule": "last" if args.last else "best on the validation fold",
-                               "validation": "PDT #train blocks b%4==2, (b//4)%2==0",
+                               "validation": "none (trained on)" if args.no_validation
+                               else "PDT #train blocks b%4==2, (b//4)%2==0",
                                "log": log, "samples": int(len(ys)), "positives": int(ys.sum()),
                                "seconds": round(time.perf_counter() - t0, 1)},
     })
