@@ -47,3 +47,17 @@ def pallet_scan(face_pose, clutter: bool = True) -> Scan:
 
 def empty_scan() -> Scan:
     return Scan.create(cast(np.concatenate([wall(-2.6, 0.5, 6.0), wall(2.4, 0.5, 6.0)])), ANGLE_MIN, ANGLE_INC)
+
+
+def pdt_subset(tmp_path, pdt_dir, files=("Class1/Scan1.txt", "Class1/Scan21.txt", "Class2/Scan1.txt")):
+    """A PDT folder of symlinks to a few shared files and the label files (nothing is
+    copied). The defaults: one Class1 file in the training part of #train, one in the
+    retrain validation fold (Scan21, block 2), one Class2 file."""
+    import os
+
+    root = tmp_path / "pdt"
+    for f in (*files, "DataSet565.mat", "PalletImages/PalletWidth_Box250size.mat"):
+        dst = root / "Pallet_Detection" / "AllData" / f
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        os.symlink(pdt_dir / "Pallet_Detection" / "AllData" / f, dst)
+    return root

@@ -61,3 +61,28 @@ def test_weights_with_a_fine_stage_load_and_rescore(tmp_path):
     # A file without the stage (all earlier weights) loads without one.
     wfile.save(path, {"arch": ARCHS["fast"].to_meta()}, region.state_dict(), clf.state_dict())
     assert FrcnnDetector(FrcnnConfig(weights=str(path))).fine is None
+
+
+@pytest.mark.parametrize("last", [False, True])
+def test_fine_train_end_to_end_keeps_the_best_or_the_last_epoch(tmp_path, pdt_dir, capsys, last):
+    """`fine_train` on three PDT files: a weights file with a fine stage that the detector
+    loads; the epoch is the best on the validation fold (Class1 Scan21), or with `--last`
+    the final one."""
+    import json
+
+    from frcnn_scenes import pdt_subset
+
+    from pallet_bench_frcnn.fine_train import main
+
+    out = tmp_path / "w.pt"
+    code = main(["--base", str(wfile.shipped_path("fast")), "--dataset", f"pdt:{pdt_subset(tmp_path, pdt_dir)}",
+                 "--out", str(out), "--epochs", "3", "--copies", "0", *(["--last"] if last else [])])
+    assert code == 0
+    printed = json.loads(capsys.readouterr().out)
+    meta = wfile.load(out)["meta"]["fine_training"]
+    log = meta["log"]
+    assert len(log) == 3 and all("accuracy" in e for e in log) and meta["samples"] > 0
+    best = max(range(3), key=lambda k: (log[k]["accuracy"], k)) + 1   # ties: the later epoch
+    assert meta["chosen_epoch"] == printed["chosen_epoch"] == (3 if last else best)
+    assert meta["epoch_rule"] == ("last" if last else "best on the validation fold")
+    assert FrcnnDetector(FrcnnConfig(weights=str(out))).fine is not None

@@ -113,16 +113,12 @@ def test_retrain_no_validation_trains_on_the_fold_and_keeps_the_last_epoch(tmp_p
     """`--no-validation`: the held-out fold's file (Class1 Scan21, block 2) joins the training
     images, the final epoch is kept, and a cache mined with the fold held out is refused."""
     import json
-    import os
+
+    from frcnn_scenes import pdt_subset
 
     from pallet_bench_frcnn.retrain import is_validation, main
 
-    root = tmp_path / "pdt"
-    for f in ["Class1/Scan1.txt", "Class1/Scan21.txt", "Class2/Scan1.txt", "DataSet565.mat",
-              "PalletImages/PalletWidth_Box250size.mat"]:
-        dst = root / "Pallet_Detection" / "AllData" / f
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        os.symlink(pdt_dir / "Pallet_Detection" / "AllData" / f, dst)
+    root = pdt_subset(tmp_path, pdt_dir)
     assert is_validation(f"pdt:{root}|Class1/Scan21") and not is_validation(f"pdt:{root}|Class1/Scan1")
     base = wfile.shipped_path("fast")
     common = ["--base", str(base), "--dataset", f"pdt:{root}", "--epochs", "2", "--copies", "0", "--threads", "1"]

@@ -132,6 +132,8 @@ def main(argv=None) -> int:
     p.add_argument("--neg-weight", type=float, default=2.0, help="loss weight of the negatives")
     p.add_argument("--kind", default="fine1")
     p.add_argument("--cache", help="file to keep the mined samples in between runs")
+    p.add_argument("--last", action="store_true",
+                   help="keep the final epoch (default: the best on the validation fold)")
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
 
@@ -191,7 +193,8 @@ def main(argv=None) -> int:
         v = frame_accuracy(val, vcoarse, s)
         log.append({"epoch": epoch + 1, "loss": round(loss, 5), **v})
         print(json.dumps(log[-1]), file=sys.stderr)
-        if best is None or v["accuracy"] >= best[0]:    # ties: the later (lower learning rate) epoch
+        # ties: the later (lower learning rate) epoch
+        if epoch == args.epochs - 1 if args.last else best is None or v["accuracy"] >= best[0]:
             best = (v["accuracy"], epoch + 1, {k: t.clone() for k, t in net.state_dict().items()})
 
     base = wfile.load(Path(args.base))
@@ -201,7 +204,8 @@ def main(argv=None) -> int:
         "command": "python -m pallet_bench_frcnn.fine_train " + " ".join(
             a if a.startswith("--") else repr(a) for a in (argv if argv is not None else sys.argv[1:])),
         "dataset": args.dataset, "seed": args.seed, "base": str(args.base), "base_sha256": det.weights_sha256,
-        "chosen_epoch": best[1], "validation": "PDT #train blocks b%4==2, (b//4)%2==0",
+        "chosen_epoch": best[1], "epoch_rule": "last" if args.last else "best on the validation fold",
+        "validation": "PDT #train blocks b%4==2, (b//4)%2==0",
         "validation_classifier_alone": base_val, "log": log, "samples": int(len(ys)), "positives": int(ys.sum()),
         "seconds_mining": round(t_mined, 1), "seconds": round(time.perf_counter() - t0, 1), "torch": torch.__version__}
     digest = wfile.save(Path(args.out), meta, base["region"], base["classifier"], best[2])
