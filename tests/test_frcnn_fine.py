@@ -76,13 +76,14 @@ def test_fine_train_end_to_end_keeps_the_best_or_the_last_epoch(tmp_path, pdt_di
 
     out = tmp_path / "w.pt"
     code = main(["--base", str(wfile.shipped_path("fast")), "--dataset", f"pdt:{pdt_subset(tmp_path, pdt_dir)}",
-                 "--out", str(out), "--epochs", "3", "--copies", "0", *(["--last"] if last else [])])
+                 "--out", str(out), "--epochs", "4", "--copies", "0", *(["--last"] if last else [])])
     assert code == 0
     printed = json.loads(capsys.readouterr().out)
     meta = wfile.load(out)["meta"]["fine_training"]
     log = meta["log"]
-    assert len(log) == 3 and all("accuracy" in e for e in log) and meta["samples"] > 0
-    best = max(range(3), key=lambda k: (log[k]["accuracy"], k)) + 1   # ties: the later epoch
-    assert meta["chosen_epoch"] == printed["chosen_epoch"] == (3 if last else best)
+    assert len(log) == 4 and all("accuracy" in e for e in log) and meta["samples"] > 0
+    # (4 epochs: here the best is epoch 2, so a --last that were ignored would show)
+    best = max(range(4), key=lambda k: (log[k]["accuracy"], k)) + 1   # ties: the later epoch
+    assert meta["chosen_epoch"] == printed["chosen_epoch"] == (4 if last else best)
     assert meta["epoch_rule"] == ("last" if last else "best on the validation fold")
     assert FrcnnDetector(FrcnnConfig(weights=str(out))).fine is not None

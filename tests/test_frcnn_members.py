@@ -130,16 +130,45 @@ def test_retrain_no_validation_trains_on_the_fold_and_keeps_the_last_epoch(tmp_p
 
     code, held_out, _ = run("--cache", str(tmp_path / "held.pt"))
     assert code == 0
-    code, trained_on, _ = run("--no-validation")
+    code, trained_on, io = run("--no-validation", "--cache", str(tmp_path / "all.pt"))
     assert code == 0
+    assert json.loads(io.out)["validation"] == "none (trained on)"   # not the last epoch's loss
     a = wfile.load(held_out)["meta"]["classifier_retrain"]
     b = wfile.load(trained_on)["meta"]["classifier_retrain"]
     assert a["epoch_rule"] == "best on the validation fold" and "accuracy" in a["log"][0]
     assert b["epoch_rule"] == "last" and b["chosen_epoch"] == 2 and b["validation"] == "none (trained on)"
     assert "accuracy" not in b["log"][0]
     assert b["samples"] > a["samples"]          # Scan21's region images are trained on
-    code, _, io = run("--no-validation", "--cache", str(tmp_path / "held.pt"))
-    assert code == 2
-    err = [ln for ln in io.err.splitlines() if ln.startswith("error")]
-    assert len(err) == 1 and "held out" in err[0] and "Traceback" not in io.err
-    assert json.loads(io.out or "{}") == {}     # nothing written for the refused run
+    # Caches of the other kind are refused both ways, in one line that says which kind it is;
+    # a cache from before the flag existed was mined with the fold held out.
+    import torch
+
+    old = torch.load(tmp_path / "held.pt", weights_only=True)
+    del old["no_validation"]
+    torch.save(old, tmp_path / "old.pt")
+    for cache, extra, kind in (("held.pt", ["--no-validation"], "with"), ("old.pt", ["--no-validation"], "with"),
+                               ("all.pt", [], "without")):
+        code, _, io = run(*extra, "--cache", str(tmp_path / cache))
+        assert code == 2
+        err = [ln for ln in io.err.splitlines() if ln.startswith("error")]
+        assert len(err) == 1 and f"mined {kind} a validation fold held out" in err[0] and "Traceback" not in io.err
+        assert json.loads(io.out or "{}") == {}     # nothing written for the refused run
+    code, _, _ = run("--cache", str(tmp_path / "old.pt"))
+    assert code == 0
+
+
+def test_retrain_without_a_fold_file_is_refused_in_one_line(tmp_path, pdt_dir, capsys):
+    """No PDT file of the validation fold in --dataset: nothing to choose the epoch on, so
+    it is refused (not a traceback) unless --no-validation."""
+    from frcnn_scenes import pdt_subset
+
+    from pallet_bench_frcnn.retrain import main
+
+    root = pdt_subset(tmp_path, pdt_dir, files=("Class1/Scan1.txt",))
+    common = ["--base", str(wfile.shipped_path("fast")), "--dataset", f"pdt:{root}", "--epochs", "1",
+              "--copies", "0", "--threads", "1", "--out", str(tmp_path / "w.pt")]
+    assert main(common) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("error")]
+    assert len(err) == 1 and "validation fold" in err[0] and "--no-validation" in err[0]
+    assert not (tmp_path / "w.pt").exists()
+    assert main([*common, "--no-validation"]) == 0 and (tmp_path / "w.pt").is_file()

@@ -189,6 +189,11 @@ def main(argv=None) -> int:
     train = [f for f in frames if not held(f.group)]
     print(f"train {len(train)} frames ({sum(len(f.faces) > 0 for f in train)} with a pallet), "
           f"validation {len(val)} PDT frames", file=sys.stderr)
+    if not val and not args.no_validation:
+        print(f"error: --dataset {args.dataset} holds no PDT #train file of the validation fold (blocks "
+              f"b%4==2, (b//4)%2==0, e.g. Class1/Scan21-30) to choose the epoch on; add them or use --no-validation",
+              file=sys.stderr)
+        return 2
     cache = Path(args.cache) if args.cache else None
     if cache is not None and cache.is_file():
         saved = torch.load(cache, weights_only=True)
@@ -240,7 +245,7 @@ def main(argv=None) -> int:
     # a base's fine stage (fine.py) rescores the fitted faces, not the classifier's output: kept
     digest = wfile.save(Path(args.out), meta, base["region"], state, base.get("fine"))
     print(json.dumps({"weights": args.out, "sha256": digest, "chosen_epoch": chosen,
-                      "validation": log[chosen - 1]}, indent=2))
+                      "validation": log[chosen - 1] if val else "none (trained on)"}, indent=2))
     return 0
 
 
