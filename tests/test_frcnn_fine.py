@@ -87,3 +87,15 @@ def test_fine_train_end_to_end_keeps_the_best_or_the_last_epoch(tmp_path, pdt_di
     assert meta["chosen_epoch"] == printed["chosen_epoch"] == (4 if last else best)
     assert meta["epoch_rule"] == ("last" if last else "best on the validation fold")
     assert FrcnnDetector(FrcnnConfig(weights=str(out))).fine is not None
+
+
+def test_fine_train_without_a_fold_file_is_refused_in_one_line(tmp_path, pdt_dir, capsys):
+    from frcnn_scenes import pdt_subset
+
+    from pallet_bench_frcnn.fine_train import main
+
+    out = tmp_path / "w.pt"
+    code = main(["--base", str(wfile.shipped_path("fast")), "--out", str(out), "--epochs", "1", "--copies", "0",
+                 "--dataset", f"pdt:{pdt_subset(tmp_path, pdt_dir, files=('Class1/Scan1.txt',))}"])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("error")]
+    assert code == 2 and len(err) == 1 and "validation fold" in err[0] and not out.exists()

@@ -157,6 +157,10 @@ def main(argv=None) -> int:
     frames = [f for i, f in enumerate(frames) if f.group.startswith("pdt:") or i % args.sim_stride == 0]
     val = [f for f in frames if is_validation(f.group)]
     train = [f for f in frames if not is_validation(f.group)]
+    if not val:
+        print(f"error: --dataset {args.dataset} holds no PDT #train file of the validation fold (blocks "
+              f"b%4==2, (b//4)%2==0, e.g. Class1/Scan21-30) to measure the epochs on; add them", file=sys.stderr)
+        return 2
     real = [f for f in train if f.group.startswith("pdt:")]
     sim = [f for f in train if not f.group.startswith("pdt:")]
     cache = Path(args.cache) if args.cache else None
