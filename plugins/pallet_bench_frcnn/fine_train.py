@@ -146,7 +146,7 @@ def main(argv=None) -> int:
     from .data import load_frames
     from .detector import FrcnnDetector
     from .fine import build_fine
-    from .retrain import is_validation
+    from .retrain import VALIDATION_FOLD, is_validation, no_validation_fold
     from .train import sample_epoch
 
     torch.set_num_threads(args.threads)
@@ -158,8 +158,7 @@ def main(argv=None) -> int:
     val = [f for f in frames if is_validation(f.group)]
     train = [f for f in frames if not is_validation(f.group)]
     if not val:
-        print(f"error: --dataset {args.dataset} holds no PDT #train file of the validation fold (blocks "
-              f"b%4==2, (b//4)%2==0, e.g. Class1/Scan21-30) to measure the epochs on; add them", file=sys.stderr)
+        print(no_validation_fold(args.dataset, "measure the epochs on; add them"), file=sys.stderr)
         return 2
     real = [f for f in train if f.group.startswith("pdt:")]
     sim = [f for f in train if not f.group.startswith("pdt:")]
@@ -209,7 +208,7 @@ def main(argv=None) -> int:
             a if a.startswith("--") else repr(a) for a in (argv if argv is not None else sys.argv[1:])),
         "dataset": args.dataset, "seed": args.seed, "base": str(args.base), "base_sha256": det.weights_sha256,
         "chosen_epoch": best[1], "epoch_rule": "last" if args.last else "best on the validation fold",
-        "validation": "PDT #train blocks b%4==2, (b//4)%2==0",
+        "validation": VALIDATION_FOLD,
         "validation_classifier_alone": base_val, "log": log, "samples": int(len(ys)), "positives": int(ys.sum()),
         "seconds_mining": round(t_mined, 1), "seconds": round(time.perf_counter() - t0, 1), "torch": torch.__version__}
     digest = wfile.save(Path(args.out), meta, base["region"], base["classifier"], best[2])

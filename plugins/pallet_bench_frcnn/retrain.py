@@ -32,6 +32,16 @@ from .config import MAX_MEMBERS
 _PDT_FILE = re.compile(r"Class([12])/Scan(\d+)$")
 
 
+# what `is_validation` holds out, for messages and weights metadata
+VALIDATION_FOLD = "PDT #train blocks b%4==2, (b//4)%2==0"
+
+
+def no_validation_fold(dataset: str, purpose: str) -> str:
+    """The error line of a tool whose `dataset` holds no file of the validation fold."""
+    return (f"error: --dataset {dataset} holds no PDT #train file of the validation fold (blocks "
+            f"b%4==2, (b//4)%2==0, e.g. Class1/Scan21-30) to {purpose}")
+
+
 def is_validation(group: str) -> bool:
     """PDT #train files in every other third block of 10 (blocks b with b % 4 == 2 and
     (b // 4) % 2 == 0): whole scenes, like the #test split, about 1/6 of #train."""
@@ -190,9 +200,7 @@ def main(argv=None) -> int:
     print(f"train {len(train)} frames ({sum(len(f.faces) > 0 for f in train)} with a pallet), "
           f"validation {len(val)} PDT frames", file=sys.stderr)
     if not val and not args.no_validation:
-        print(f"error: --dataset {args.dataset} holds no PDT #train file of the validation fold (blocks "
-              f"b%4==2, (b//4)%2==0, e.g. Class1/Scan21-30) to choose the epoch on; add them or use --no-validation",
-              file=sys.stderr)
+        print(no_validation_fold(args.dataset, "choose the epoch on; add them or use --no-validation"), file=sys.stderr)
         return 2
     cache = Path(args.cache) if args.cache else None
     if cache is not None and cache.is_file():
@@ -236,7 +244,7 @@ def main(argv=None) -> int:
                                "chosen_epoch": chosen, "members": args.members,
                                "epoch_rule": "last" if args.last else "best on the validation fold",
                                "validation": "none (trained on)" if args.no_validation
-                               else "PDT #train blocks b%4==2, (b//4)%2==0",
+                               else VALIDATION_FOLD,
                                "log": log, "samples": int(len(ys)), "positives": int(ys.sum()),
                                "seconds": round(time.perf_counter() - t0, 1)},
     })
