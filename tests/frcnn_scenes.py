@@ -50,14 +50,10 @@ def empty_scan() -> Scan:
 
 
 def pdt_subset(tmp_path, pdt_dir, files=("Class1/Scan1.txt", "Class1/Scan21.txt", "Class2/Scan1.txt")):
-    """A PDT folder of symlinks to a few shared files and the label files (nothing is
-    copied). The defaults: one Class1 file in the training part of #train, one in the
-    retrain validation fold (Scan21, block 2), one Class2 file."""
-    import os
+    """A PDT folder of symlinks to a few shared files and the label files
+    (`pdt_files.pdt_subset`). The defaults: one Class1 file in the training part of #train,
+    one in the retrain validation fold (Scan21, block 2), one Class2 file."""
+    from pdt_files import LABEL_FILES
+    from pdt_files import pdt_subset as symlinked
 
-    root = tmp_path / "pdt"
-    for f in (*files, "DataSet565.mat", "PalletImages/PalletWidth_Box250size.mat"):
-        dst = root / "Pallet_Detection" / "AllData" / f
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        os.symlink(pdt_dir / "Pallet_Detection" / "AllData" / f, dst)
-    return root
+    return symlinked(tmp_path, pdt_dir, (*files, *LABEL_FILES))

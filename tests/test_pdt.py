@@ -4,12 +4,13 @@ files, plus a few damaged text files; nothing is copied into the repository)."""
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
+
+from pdt_files import ALLDATA, pdt_subset
 
 from pallet_bench.errors import DatasetError
 from pallet_bench.raster import PDT_README_GRID
@@ -18,7 +19,6 @@ from pallet_bench.sources import open_dataset, summarize
 from pallet_bench.sources.pdt import (ANGLE_INCREMENT, ANGLE_MIN, PDTSource, face_from_label, match_columns,
                                       pdt_split, read_mat, read_scan_file)
 
-ALLDATA = Path("Pallet_Detection") / "AllData"
 
 
 @pytest.fixture(scope="module")
@@ -220,16 +220,6 @@ def test_bad_selectors(pdt_dir):
 
 # --- tiny subsets in tmp_path -------------------------------------------------------------
 
-def _subset(tmp_path: Path, pdt_dir: Path, files: list[str]) -> Path:
-    """A PDT folder holding symlinks to a few shared files (nothing is copied)."""
-    root = tmp_path / "pdt"
-    for f in files:
-        dst = root / ALLDATA / f
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        os.symlink(pdt_dir / ALLDATA / f, dst)
-    return root
-
-
 def _write_damaged(root: Path, name: str, pdt_dir: Path, edit) -> Path:
     lines = (pdt_dir / ALLDATA / name).read_text().split("\n")
     dst = root / ALLDATA / name
@@ -240,7 +230,7 @@ def _write_damaged(root: Path, name: str, pdt_dir: Path, edit) -> Path:
 
 def test_subset_with_mats_keeps_the_labels_of_the_full_copy(tmp_path, pdt_dir, shared):
     _, full = shared
-    root = _subset(tmp_path, pdt_dir, ["Class1/Scan131.txt", "Class1/Scan5.txt", "Class2/Scan90.txt",
+    root = pdt_subset(tmp_path, pdt_dir, ["Class1/Scan131.txt", "Class1/Scan5.txt", "Class2/Scan90.txt",
                                        "DataSet565.mat", "PalletImages/PalletWidth_Box250size.mat"])
     seqs = {s.name: s for s in open_dataset(f"pdt:{root}").sequences()}
     assert list(seqs) == ["Class1/Scan5", "Class1/Scan131", "Class2/Scan90"]
@@ -253,7 +243,7 @@ def test_subset_with_mats_keeps_the_labels_of_the_full_copy(tmp_path, pdt_dir, s
 
 
 def test_subset_without_mats_has_unknown_poses(tmp_path, pdt_dir):
-    root = _subset(tmp_path, pdt_dir, ["Class1/Scan1.txt", "Class1/Scan2.txt"])
+    root = pdt_subset(tmp_path, pdt_dir, ["Class1/Scan1.txt", "Class1/Scan2.txt"])
     src = open_dataset(f"pdt:{root}")
     seqs = list(src.sequences())
     assert [s.name for s in seqs] == ["Class1/Scan1", "Class1/Scan2"]
@@ -270,7 +260,7 @@ def test_subset_without_mats_has_unknown_poses(tmp_path, pdt_dir):
 
 
 def test_unmatched_file_is_counted_not_guessed(tmp_path, pdt_dir):
-    root = _subset(tmp_path, pdt_dir, ["DataSet565.mat", "PalletImages/PalletWidth_Box250size.mat"])
+    root = pdt_subset(tmp_path, pdt_dir, ["DataSet565.mat", "PalletImages/PalletWidth_Box250size.mat"])
 
     def nudge(lines):  # one reading 1 cm longer: no column equals the mean any more
         idx, value = lines[500].split()
@@ -299,7 +289,7 @@ def test_match_columns_takes_each_column_once():
     (lambda lines: lines[:50] + [" 49 1.2.3"] + lines[51:], r"Scan2\.txt: line 51: expected 'beam_index range_m'"),
 ])
 def test_damaged_scan_file_names_file_and_line(tmp_path, pdt_dir, edit, message):
-    root = _subset(tmp_path, pdt_dir, ["Class1/Scan1.txt"])
+    root = pdt_subset(tmp_path, pdt_dir, ["Class1/Scan1.txt"])
     _write_damaged(root, "Class1/Scan2.txt", pdt_dir, edit)
     src = open_dataset(f"pdt:{root}")
     with pytest.raises(DatasetError, match=message):
