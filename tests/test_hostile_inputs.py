@@ -166,6 +166,44 @@ def test_truncated_npz(cli, tmp_path, cut):
     one_error_line(err, "inspect", "cut.npz: not a readable .npz file")
 
 
+def _damaged(good: bytes, how: str) -> bytes:
+    """An .npz damaged where the zip/deflate/.npy layers each raise their own type."""
+    import io
+    import zipfile
+
+    b = bytearray(good)
+    info = zipfile.ZipFile(io.BytesIO(good)).getinfo("ranges.npy")
+    lh = info.header_offset
+    data = lh + 30 + int.from_bytes(b[lh + 26:lh + 28], "little") + int.from_bytes(b[lh + 28:lh + 30], "little")
+    if how == "deflate":                     # BFINAL=1, BTYPE=11 (reserved): zlib.error
+        b[data:data + 16] = b"\xff" * 16
+    elif how == "zip version":               # the central directory asks for zip 25.5: NotImplementedError
+        for at in [i for i in range(len(b)) if b[i:i + 4] == b"PK\x01\x02"]:
+            b[at + 6] = 0xFF
+    elif how == "npy header":                # an unbalanced .npy header: tokenize.TokenError
+        at = bytes(b).index(b"), }", data)
+        b[at:at + 4] = b")  ("
+    return bytes(b)
+
+
+@pytest.mark.parametrize("how", ["deflate", "zip version", "npy header", "npy renamed"])
+def test_damaged_npz_layers(cli, tmp_path, how):
+    """Each of these was an internal error (exit 1): a damaged np.savez_compressed member
+    (zlib.error), a garbled zip version (NotImplementedError), a broken .npy header
+    (TokenError), and a single .npy saved under an .npz name (np.load returns an array)."""
+    arrays = {"ranges": np.full((6, 181), 3.0, np.float32), "angle_min": np.float64(-np.pi / 2),
+              "angle_increment": np.float64(np.pi / 180), "stamps": np.arange(6, dtype=np.float64) * 0.1}
+    if how == "npy renamed":
+        np.save(tmp_path / "x.npy", arrays["ranges"])
+        (tmp_path / "x.npy").rename(tmp_path / "bad.npz")
+    else:
+        (np.savez_compressed if how == "deflate" else np.savez)(tmp_path / "good.npz", **arrays)
+        (tmp_path / "bad.npz").write_bytes(_damaged((tmp_path / "good.npz").read_bytes(), how))
+    code, _, err = cli("inspect", f"npz:{tmp_path}/bad.npz")
+    assert code == 2
+    one_error_line(err, "inspect", "bad.npz: not a readable .npz file")
+
+
 def test_negative_angle_increment_is_the_same_scan(cli, tmp_path):
     """A clockwise scan (negative increment) gives the points, and so the detections, of
     the same scan counter-clockwise."""

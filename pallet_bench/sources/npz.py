@@ -10,6 +10,7 @@ import io
 import os
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Iterator
 
@@ -106,16 +107,30 @@ def _check(path: Path, name: str, arr: np.ndarray, dtype_kind: str, shape: tuple
     return arr
 
 
+def _unreadable(path: Path, exc: Exception) -> DatasetError:
+    """Damaged bytes surface from zipfile, zlib and NumPy's header parser as many types
+    (BadZipFile, EOFError, zlib.error, tokenize.TokenError, NotImplementedError for a
+    garbled zip version, ValueError, ...); each means the same to a user."""
+    kind = "zlib.error" if isinstance(exc, zlib.error) else type(exc).__name__
+    return _fail(path, f"not a readable .npz file ({kind}: {exc})")
+
+
 def read_sequence(path: str | os.PathLike) -> ScanSequence:
     """One .npz file -> ScanSequence, with strict validation."""
     path = Path(path)
     try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
+        loaded = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise _fail(path, "no such file") from None
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
-        raise _fail(path, f"not a readable .npz file ({type(exc).__name__}: {exc})") from None
+    except Exception as exc:   # noqa: BLE001 - see _unreadable
+        raise _unreadable(path, exc) from None
+    if not isinstance(loaded, np.lib.npyio.NpzFile):   # a single .npy array under an .npz name
+        raise _fail(path, "not a readable .npz file (a single .npy array, not an archive of named arrays)")
+    try:
+        with loaded as z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as exc:   # noqa: BLE001 - see _unreadable
+        raise _unreadable(path, exc) from None
     for name in REQUIRED:
         if name not in arrays:
             raise _fail(path, f"missing array '{name}'")
