@@ -6,6 +6,8 @@ import sys
 import types
 from pathlib import Path
 
+import pytest
+
 from pallet_bench.plugins import load_registry
 from pallet_bench.scan import Scan
 
@@ -41,3 +43,18 @@ def test_python_api_example_runs(tmp_path, monkeypatch):
     exec(compile(code, "README:api", "exec"), namespace)
     assert namespace["result"]["detector"] == "lines"
     assert (tmp_path / "report.html").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_results_doc_python_example_runs_as_a_script(tmp_path):
+    """docs/results.md's example, saved as a file and run: `run_jobs(workers=2)` spawns
+    processes that import the script again, so without the `__main__` guard it died
+    in multiprocessing's bootstrapping check (RuntimeError, exit 1)."""
+    import subprocess
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "results.md").read_text()
+    code = re.findall(r"## From Python\n```python\n(.*?)```", doc, flags=re.S)[0]
+    (tmp_path / "example.py").write_text(code)
+    done = subprocess.run([sys.executable, "example.py"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert len(done.stdout.splitlines()) == 1, done.stdout     # the spawned workers did not rerun the job
