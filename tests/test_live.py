@@ -106,6 +106,17 @@ def test_live_cli_bad_detector_setting(cli, nearest, tmp_path):
     assert code == 2 and "delay_s=slow" in err
 
 
+@pytest.mark.parametrize("flag", ["--json", "--trace"])
+def test_live_cli_output_that_cannot_be_written_is_refused_before_the_run(cli, nearest, tmp_path, flag):
+    """--json was checked only after the stream ended, so a long live session lost its
+    summary and ended in an error after printing the run's lines."""
+    write_sequence(tmp_path / "ahead.npz", pallet_seq())
+    code, out, err = cli("live", "--dataset", f"npz:{tmp_path / 'ahead.npz'}", "--detector", "nearest",
+                         flag, tmp_path)
+    assert code == 2 and out == ""
+    assert err == f"pallet-bench live: error: {tmp_path}: is a folder, expected a file name\n"
+
+
 @pytest.mark.slow
 def test_ctrl_c_ends_live_cleanly(tmp_path):
     pytest.importorskip("serial")

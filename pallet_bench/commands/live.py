@@ -92,6 +92,8 @@ def _main(args) -> int:
         f"live: receiving {scan.beams}-beam scans from {args.dataset}; confirmed pallets below "
         f"(t, id, x, y in m, yaw in deg, sensor frame); Ctrl-C ends", file=sys.stderr, flush=True),
         on_error=_report_first_error())
+    if args.json:   # before the run: a live session may last hours and its summary comes at the end
+        check_writable(args.json, stream_ok=True)
     if args.trace:
         check_writable(args.trace)
         pipe.trace = []
