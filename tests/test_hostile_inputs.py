@@ -3,6 +3,8 @@ one line on stderr, or is counted and skipped where the docs promise that; never
 traceback (exit 1, "internal error"), and nothing already written is lost."""
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -542,6 +544,17 @@ def test_atomic_output_onto_a_device(cli, tmp_path):
     assert code == 2
     one_error_line(err, "record", "/dev/null: not a regular file (a device or pipe); give a file name")
     assert cli("run", "--dataset", f"npz:{tmp_path}/s.npz", "--quiet", "--json", "/dev/null")[0] == 0
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs Linux's /dev/full")
+def test_detections_onto_a_full_disk(cli, tmp_path):
+    """Every write to /dev/full fails with ENOSPC, as a disk that fills during a run: the
+    JSONL's write was an internal error (exit 1) while --json on the same device was one line."""
+    static_npz(tmp_path / "s.npz")
+    code, _, err = cli("run", "--dataset", f"npz:{tmp_path}/s.npz", "--quiet", "--detections", "/dev/full",
+                       "--json", tmp_path / "r.json")
+    assert code == 2
+    one_error_line(err, "run", "/dev/full: cannot write: No space left on device")
 
 
 # -- PDT-like trees ----------------------------------------------------------------------

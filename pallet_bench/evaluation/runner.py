@@ -298,6 +298,37 @@ class _Progress:
         self.last, self.pending = time.monotonic(), 0
 
 
+class _FrameLines:
+    """The `--detections` JSONL, line-buffered straight to its final name (a crash keeps
+    every finished frame). A write that fails (a full disk, a device that takes no more)
+    is a one-line error naming the file, not an internal error."""
+
+    def __init__(self, path: str):
+        self.path, self.std, self.failed = path, std_stream(path), False
+        try:
+            self.fh = self.std or open(path, "w", buffering=1)
+        except OSError as exc:
+            raise UserError(f"{path}: cannot write: {exc.strerror}") from None
+
+    def write(self, line: str) -> None:
+        try:
+            self.fh.write(line)
+        except BrokenPipeError:   # a reader that stopped: the CLI's policy, as for any output
+            raise
+        except OSError as exc:
+            self.failed = True
+            raise UserError(f"{self.path}: cannot write: {exc.strerror}") from None
+
+    def close(self) -> None:
+        if self.fh is self.std:
+            return
+        try:
+            self.fh.close()
+        except OSError as exc:
+            if not self.failed:   # else the failed write already said so; its line is still buffered
+                raise UserError(f"{self.path}: cannot write: {exc.strerror}") from None
+
+
 def _run_sequence(seq: ScanSequence, detector, tracker, ego, name: str, emit: EventFn, progress: _Progress,
                   out, failures: list, ego_ms: list) -> SequenceLog:
     """One sequence through detector, ego-motion and tracker; returns its log."""
@@ -361,11 +392,7 @@ def run_job(job: Job, *, spec: DetectorSpec | None = None, detector=None,
 
     logs, trackers, failures, ego_ms = [], {}, [], []
     progress = _Progress(emit, job.name)
-    std = std_stream(job.detections_path) if job.detections_path else None
-    try:  # line-buffered, straight to the final name: a crash keeps every finished frame
-        out = std or (open(job.detections_path, "w", buffering=1) if job.detections_path else None)
-    except OSError as exc:
-        raise UserError(f"{job.detections_path}: cannot write: {exc.strerror}") from None
+    out = _FrameLines(job.detections_path) if job.detections_path else None
     try:
         with one_thread():
             for seq in sequences:
@@ -376,7 +403,7 @@ def run_job(job: Job, *, spec: DetectorSpec | None = None, detector=None,
                 trackers[seq.name] = tracker
         progress.flush()
     finally:
-        if out is not None and out is not std:
+        if out is not None:
             out.close()
 
     if frames_hash(sequences) != fed_hash:
