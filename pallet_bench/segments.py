@@ -557,6 +557,84 @@ def blocks_ahead(points: np.ndarray, c: np.ndarray, d: np.ndarray, along: np.nda
     return np.add.reduce(hit.reshape(len(c), -1), axis=1)
 
 
+def probe_hits(by_x: tuple[np.ndarray, np.ndarray], c: np.ndarray, d: np.ndarray,
+               offsets: tuple[np.ndarray, np.ndarray], radius: float):
+    """Whether any return lies within `radius` of each probe of each face: (P, K) bool, with
+    the probes' x and y (P * K,). `by_x`: `sort_by_x` of the scan's valid points; faces:
+    centres c (P, 2), unit directions d (P, 2) along them; `offsets` (along, towards): each
+    probe's place along the face and along its normal towards the sensor (negative: behind
+    the face), (K,) each. (`blocks_ahead`'s probes and test, with every probe's answer.)"""
+    px, py = by_x
+    along, towards = offsets
+    K = len(along)
+    if len(c) == 0:
+        return np.zeros((0, K), bool), np.zeros(0), np.zeros(0)
+    # x and y of all probes in one (P, 2, K) sum, the normal flipped towards the sensor,
+    # each probe's x strip of the sorted points gathered flat
+    n = d[:, ::-1] * _NEG_X                             # (-dy, dx) ...
+    n *= np.where(np.add.reduce(n * c, axis=1) > 0, -1.0, 1.0)[:, None]     # ... towards the sensor
+    q = c[:, :, None] + along * d[:, :, None] + towards * n[:, :, None]
+    qx, qy = q[:, 0].ravel(), q[:, 1].ravel()
+    if len(px) == 0:
+        return np.zeros((len(c), K), bool), qx, qy
+    lo = px.searchsorted(qx - radius)
+    count = px.searchsorted(qx + radius, side="right") - lo
+    total = int(np.add.reduce(count))
+    if total == 0:
+        return np.zeros((len(c), K), bool), qx, qy
+    owner = np.arange(len(qx)).repeat(count)
+    idx = np.arange(total) + (lo - (np.add.accumulate(count) - count))[owner]
+    dx, dy = px[idx] - qx[owner], py[idx] - qy[owner]
+    d2 = dx * dx
+    d2 += dy * dy
+    return (np.bincount(owner[d2 < radius * radius], minlength=len(qx)) > 0).reshape(len(c), -1), qx, qy
+
+
+def seen_through(ranges: np.ndarray, angle_min: float, inc: float, full_circle: bool,
+                 qx: list[float], qy: list[float], radius: float) -> list[bool]:
+    """Whether the scanner sees through each place (qx[k], qy[k]): of the beams within
+    `radius` of its bearing, more than half end beyond it (or have no return: NaN).
+    False where no beam points there. A few places: plain Python floats, a slice of the
+    ranges each."""
+    n = len(ranges)
+    out = []
+    for x, y in zip(qx, qy):
+        rq = math.hypot(x, y)
+        a = math.atan2(y, x) - angle_min                    # `beam_offsets`
+        if full_circle:
+            a %= 2 * math.pi
+        mid, half = a / inc, math.asin(min(radius / rq, 1.0)) / inc
+        i0, i1 = math.floor(mid - half), math.ceil(mid + half)
+        if full_circle:                                     # the window goes on across the seam
+            seen = ranges.take(range(i0, i1 + 1), mode="wrap").tolist()
+        else:                                               # (a window outside the field of view: no beam)
+            lo, hi = max(i0, 0), min(i1 + 1, n)
+            seen = ranges[lo:hi].tolist() if hi > lo else []
+        far = rq + radius
+        through = sum(1 for v in seen if not v < far)       # NaN (no return) passes
+        out.append(2 * through > len(seen) > 0)
+    return out
+
+
+def behind_costs(hit: np.ndarray, qx: np.ndarray, qy: np.ndarray, ranges: np.ndarray, angle_min: float,
+                 inc: float, full_circle: bool, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """The two costs of the pallet behind P faces, from `probe_hits` (P, 2B) of their B
+    blocks' places one and two rows behind them (the inner row first): how many of the
+    inner row's places are seen empty (no return there, and `seen_through`; a place hidden
+    behind the face's own block is unknown and costs nothing), and 1 where none of the 2B
+    places has a return at all. A pallet's inner blocks show beside or through its face; a
+    row of three things with nothing behind it (boxes, rack uprights) is not a pallet."""
+    P, K = hit.shape
+    B = K // 2
+    face, k = np.nonzero(~hit[:, :B])
+    at = face * K + k                                       # in the probes' flat order
+    empty = [0.0] * P
+    for p, seen in zip(face.tolist(), seen_through(ranges, angle_min, inc, full_circle,
+                                                   qx[at].tolist(), qy[at].tolist(), radius)):
+        empty[p] += seen
+    return np.array(empty), (~hit.any(axis=1)).astype(np.float64)
+
+
 def inner_row_cost(points: np.ndarray, c: np.ndarray, d: np.ndarray, model: FaceModel,
                    radius: float = 0.06, by_x: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """The `ahead` evidence of P faces of `model` (P,) in [0, 1]: the share of the face's

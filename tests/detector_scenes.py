@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from pallet_bench.pallet import FACE_800, FACE_1200
+from pallet_bench.pallet import FACE_800, FACE_1200, block_rectangles, pallet_body_frame
 from pallet_bench.scan import Scan
 from pallet_bench.sim.raycast import cast
 from pallet_bench.sim.sensor import SensorModel
-from pallet_bench.sim.world import Person, World
+from pallet_bench.sim.world import Person, World, rectangle_segments
 
 
 def face_pose(distance: float, bearing_deg: float, yaw_offset_deg: float) -> np.ndarray:
@@ -46,6 +46,15 @@ def room(world: World | None = None) -> World:
 def pallet_scene(pose, **kw) -> World:
     w = room()
     w.add_pallet(pose, **kw)
+    return w
+
+
+def front_row_only(pose) -> World:
+    """The three blocks of a face and nothing behind them: a row of three things spaced
+    like a pallet's blocks (what PDT's Class2 look-alikes mostly are; `sim:hard`'s box rows
+    and rack uprights)."""
+    w = room()
+    w._add("row", rectangle_segments(block_rectangles()[:3], pallet_body_frame(pose)))
     return w
 
 

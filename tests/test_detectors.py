@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from detector_scenes import clutter_scene, face_pose, pallet_scene, room, scan_of
+from detector_scenes import clutter_scene, face_pose, front_row_only, pallet_scene, room, scan_of
 from pallet_bench.detection import Detector
 from pallet_bench.errors import ConfigError
 from pallet_bench.pallet import yaw_difference
@@ -35,6 +35,27 @@ def test_protocol(detector):
     assert isinstance(det, Detector)
     assert spec.kind == "classical" and 0 < spec.default_threshold < 1
 
+
+
+@pytest.mark.parametrize("where", [(1.2, 20, 0), (1.5, 0, 0), (2.0, 10, 20), (2.5, -15, -30), (2.0, -20, -45)])
+def test_a_row_with_nothing_behind_scores_below_half(detector, where):
+    """Three blocks spaced like a pallet's face with nothing behind them (box rows, rack
+    uprights: `sim:hard`'s mimics and many of PDT's Class2 look-alikes) score below the
+    0.5 threshold, the same blocks with the pallet behind them >= 0.75, square on and
+    turned; the costs of the pallet behind (`segments.behind_costs`) make it: with their
+    weights at 0 the row alone scores higher."""
+    spec, det = detector
+    plain = load_detector(spec.name, {"w_inner_empty": "0", "w_no_inner": "0"})[1]
+    pose = face_pose(*where)
+
+    def score(d, scan):
+        return max((x.score for x in d.detect(scan) if np.hypot(x.x - pose[0], x.y - pose[1]) < 0.3), default=0.0)
+
+    for seed in (0, 1):
+        row = scan_of(front_row_only(pose), seed=seed)
+        assert score(det, scan_of(pallet_scene(pose), seed=seed)) >= 0.75, (where, seed)
+        assert score(det, row) < 0.5, (where, seed)
+        assert score(plain, row) > score(det, row) + 0.1, (where, seed)
 
 # measured on POSES: lines finds 10/10 within 0.7 cm and 1.1 deg; icp 10/10 within 3.2 cm and 1.6 deg
 RECALL = {"lines": 0.9, "icp": 0.9}

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from detector_scenes import face_pose, pallet_scene, room, scan_of, side_on_pallet
+from detector_scenes import face_pose, front_row_only, pallet_scene, room, scan_of, side_on_pallet
 from pallet_bench.pallet import FACE_800, block_rectangles, pallet_body_frame
 from pallet_bench.plugins import load_detector
 from pallet_bench.segments import block_runs
@@ -251,14 +251,6 @@ def test_block_distance_is_the_nearest_of_the_nine_blocks():
     assert block_distance(np.array([0.0725, -0.1]), np.zeros(2)).tolist() == pytest.approx([0.0725, 0.1])
 
 
-def front_row_only(pose):
-    """The three blocks of a face and nothing behind them: a row of three things spaced
-    like a pallet's blocks (what PDT's Class2 look-alikes mostly are)."""
-    w = room()
-    w._add("row", rectangle_segments(block_rectangles()[:3], pallet_body_frame(pose)))
-    return w
-
-
 def true_face(pose):
     body = pallet_body_frame(pose)
     return body[None, :2], np.array([[-np.sin(body[2]), np.cos(body[2])]])
@@ -280,21 +272,6 @@ def test_inner_costs_see_the_pallet_behind_its_face(detectors, where):
             row = det._row_costs(_Beams(scan_of(front_row_only(pose), seed=seed), det.config.max_range), c, d)[1:]
         assert [v.tolist() for v in pallet] == [[0.0], [0.0]], (where, seed)
         assert row[0][0] >= (1 if abs(where[2]) > 40 else 2) and row[1].tolist() == [1.0], (where, seed, row)
-
-
-@pytest.mark.parametrize("where", NEAR)
-def test_a_row_with_nothing_behind_scores_below_half(detectors, where):
-    """The same three blocks as a pallet's face score >= 0.75 with the pallet behind them
-    and below the 0.5 threshold without it; the inner-row costs are what makes it (with
-    their weights at 0 the row alone scores higher)."""
-    det = detectors[0]
-    plain = load_detector("icp", {"w_inner_empty": "0", "w_no_inner": "0"})[1]
-    pose = face_pose(*where)
-    for seed in (0, 1):
-        row = scan_of(front_row_only(pose), seed=seed)
-        assert face_score(det, scan_of(eur(pose), seed=seed), pose) >= 0.75, (where, seed)
-        assert face_score(det, row, pose) < 0.5, (where, seed)
-        assert face_score(plain, row, pose) > face_score(det, row, pose) + 0.1, (where, seed)
 
 
 def test_seen_through_tells_open_space_from_a_hidden_place(detectors):

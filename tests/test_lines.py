@@ -105,11 +105,13 @@ def test_blocks_ahead_counts_a_row_in_front():
 def test_inner_rows_of_a_side_on_pallet_are_not_faces():
     """The 800 rows behind a pallet's 1200 side (PDT's Class2 look-alikes) are rejected by
     the `ahead` feature and by `inner_view` (the row in front of them is seen beyond
-    max_view_deg), each alone: without both the same scenes give faces."""
+    max_view_deg), each alone (the costs of the pallet behind the face off, which also
+    see the last row's empty back): without both the same scenes give faces."""
+    behind_off = {"w_inner_empty": 0.0, "w_no_inner": 0.0}
     _, det = load_detector("lines", {})
-    _, ahead_only = load_detector("lines", {"inner_view": "false"})
-    _, view_only = load_detector("lines", {"w_ahead": 0.0})
-    _, blind = load_detector("lines", {"w_ahead": 0.0, "inner_view": "false"})
+    _, ahead_only = load_detector("lines", {"inner_view": "false", **behind_off})
+    _, view_only = load_detector("lines", {"w_ahead": 0.0, **behind_off})
+    _, blind = load_detector("lines", {"w_ahead": 0.0, "inner_view": "false", **behind_off})
     scans = [side_on_pallet(yaw, seed) for yaw in (0.3, -0.5) for seed in (0, 1)]
     for guarded in (det, ahead_only, view_only):
         assert all(max((d.score for d in guarded.detect(s)), default=0.0) < 0.5 for s in scans)
@@ -133,9 +135,10 @@ def test_front_view_deg():
 def test_inner_rows_behind_an_edge_on_row_are_not_reported():
     """`inner_view`: an inner 800 row of a pallet showing its 1200 side, whose outer row
     (the one in front of it) is seen beyond max_view_deg, is not reported; without the
-    rule the same scenes give faces."""
+    rule (and the costs of the pallet behind the face, which see the last row's empty
+    back) the same scenes give faces."""
     _, det = load_detector("lines")
-    _, blind = load_detector("lines", {"inner_view": "false"})
+    _, blind = load_detector("lines", {"inner_view": "false", "w_inner_empty": 0.0, "w_no_inner": 0.0})
     scans = [side_on_pallet(yaw, seed, x0, y0) for x0, y0, yaw in ((1.6, 1.0, 0.2), (2.0, 1.3, 0.2), (1.6, 0.6, -0.3))
              for seed in range(3)]
     assert all(max((d.score for d in det.detect(s)), default=0.0) < 0.05 for s in scans)
@@ -152,6 +155,7 @@ def test_inner_view_keeps_oblique_faces(bearing):
         scan = scan_of(pallet_scene(face_pose(2.5, bearing, 60.0)), seed=seed)
         found = det.detect(scan)
         assert found == blind.detect(scan) and max(d.score for d in found) >= 0.5
+
 
 
 # -- the fast paths against plain references ---------------------------------------------
@@ -312,14 +316,16 @@ def test_the_face_aside_check_holds_mirrored_and_for_either_direction_sign():
 def test_lines_keeps_the_face_it_put_a_block_aside_on_pdt(pdt_dir):
     """PDT #train scans where the best `lines` detection was the face one block (0.33-0.41 m)
     aside along its line: with the check (`aside_margin`, default 1) every one lies within
-    0.1 m of the label, and without it most do not."""
+    0.1 m of the label, and without it (and without the costs of the pallet behind the
+    face, which charge the shifted face for its seen-empty inner place) most do not."""
     from pallet_bench.sources import open_dataset
 
     frames = {"Class1/Scan17": 0, "Class1/Scan138": 0, "Class1/Scan162": 1, "Class1/Scan165": 2,
               "Class1/Scan169": 2}
     seqs = [s for s in open_dataset(f"pdt:{pdt_dir}#class1").sequences() if s.name in frames]
     assert len(seqs) == len(frames)
-    on, off = load_detector("lines")[1], load_detector("lines", {"aside_margin": 0.0})[1]
+    on = load_detector("lines")[1]
+    off = load_detector("lines", {"aside_margin": 0.0, "w_inner_empty": 0.0, "w_no_inner": 0.0})[1]
 
     def error(det, seq):
         label = seq.truth.in_sensor_frame(frames[seq.name])[0]

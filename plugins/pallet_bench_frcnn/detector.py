@@ -62,12 +62,13 @@ class FrcnnDetector:
             self.torch.set_num_threads(config.threads)
         self._warned: set[str] = set()
         self._pose_source = None
-        # every face hypothesis, inner rows included: which of them is a pallet is this
-        # detector's call (its networks, then `ahead_veto`), not the classical reporting rule
+        # every face hypothesis, inner rows and rows with nothing behind included: which of
+        # them is a pallet is this detector's call (its networks, then `ahead_veto`), not
+        # the classical reporting rule or the classical costs of the pallet behind the face
         if config.pose == "lines":
             from pallet_bench_lines.detector import LinesConfig, LinesDetector
 
-            self._pose_source = LinesDetector(LinesConfig(inner_view=False))
+            self._pose_source = LinesDetector(LinesConfig(inner_view=False, w_inner_empty=0.0, w_no_inner=0.0))
         elif config.pose == "icp":
             from pallet_bench_icp.detector import ICPConfig, ICPDetector
 

@@ -33,9 +33,9 @@ from pallet_bench.detection import Detection
 from pallet_bench.errors import require
 from pallet_bench.pallet import BLOCK_DEPTH, FACE_800, PALLET_LENGTH, PALLET_WIDTH, block_rectangles
 from pallet_bench.scan import Scan
-from pallet_bench.segments import (FaceBeams, beam_offsets, beam_terms, block_pair_proposals, block_runs,
-                                   breakpoint_array, face_beams, face_regions, front_view_deg, is_full_circle, roll_seam,
-                                   sort_by_x, suppress_faces)
+from pallet_bench.segments import (FaceBeams, beam_offsets, beam_terms, behind_costs, block_pair_proposals,
+                                   block_runs, breakpoint_array, face_beams, face_regions, front_view_deg,
+                                   is_full_circle, probe_hits, roll_seam, seen_through, sort_by_x, suppress_faces)
 
 DEFAULT_THRESHOLD = 0.5
 BEYOND = 0.05            # metres beyond each end of the face that the beam check looks at
@@ -567,83 +567,29 @@ class ICPDetector:
 
     def _row_costs(self, beams: _Beams, c: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per face: the `ahead` cost (`_ahead_cost`) and the two costs of the pallet behind
-        the face, all from one probe of the scan. The pallet behind: how many of its
-        blocks' places in the inner row (0.53 m behind each face block) are seen empty (no
-        return there, and most beams towards it pass beyond it: `_seen_through`; a place
-        hidden behind the face's own block is unknown and costs nothing), and 1 where none
-        of the inner and back rows' six places has a return at all. A pallet's inner
-        blocks show beside or through its face; a row of three things with nothing behind
-        it is not a pallet."""
+        the face (`segments.behind_costs`: its inner row's places seen empty, and no return
+        at any place of the inner and back rows), all from one probe of the scan."""
         if len(c) == 0:
             return np.zeros(0), np.zeros(0), np.zeros(0)
         hit, qx, qy = self._probe_hits(beams, c, d, self._row_offsets)
         B = len(self._ahead_centres)
         ahead = np.maximum(np.add.reduce(hit[:, :B], axis=1) - 1, 0) / (B - 1)
-        # the inner row's places without a return: seen through, or hidden (a few: Python)
-        face, k = np.nonzero(~hit[:, B:2 * B])
-        at = face * hit.shape[1] + k + B                    # in the probes' flat order
-        empty = [0.0] * len(c)
-        for p, seen in zip(face.tolist(), self._seen_through(beams, qx[at].tolist(), qy[at].tolist())):
-            empty[p] += seen
-        return ahead, np.array(empty), (~hit[:, B:].any(axis=1)).astype(np.float64)
+        behind = (slice(None), slice(B, None))
+        empty, no_inner = behind_costs(hit[behind], qx.reshape(hit.shape)[behind].ravel(),
+                                       qy.reshape(hit.shape)[behind].ravel(), beams.ranges, beams.angle_min,
+                                       beams.inc, beams.full_circle, self.config.ahead_radius)
+        return ahead, empty, no_inner
 
     def _probe_hits(self, beams: _Beams, c: np.ndarray, d: np.ndarray, offsets: tuple[np.ndarray, np.ndarray]):
-        """Whether any return lies within `ahead_radius` of each probe of each face: (P, K)
-        bool, with the probes' x and y (P * K,). `offsets` (along, towards): each probe's
-        place along the face and along its normal towards the sensor (negative: behind the
-        face), (K,) each."""
-        if beams.by_x is None:          # (asked twice a scan: the points sorted once)
+        """`segments.probe_hits` on the scan's points (sorted once, when first asked)."""
+        if beams.by_x is None:
             beams.by_x = sort_by_x(beams.pts)
-        px, py = beams.by_x
-        along, towards = offsets
-        K = len(along)
-        if len(c) == 0:
-            return np.zeros((0, K), bool), np.zeros(0), np.zeros(0)
-        # `segments.blocks_ahead`'s probes and test, the same numbers in fewer numpy calls:
-        # x and y of all probes in one (P, 2, K) sum, the normal flipped towards the sensor,
-        # each probe's x strip of the sorted points gathered flat
-        n = d[:, ::-1] * _TURN                              # (-dy, dx) ...
-        n *= np.where(np.add.reduce(n * c, axis=1) > 0, -1.0, 1.0)[:, None]     # ... towards the sensor
-        q = c[:, :, None] + along * d[:, :, None] + towards * n[:, :, None]
-        qx, qy = q[:, 0].ravel(), q[:, 1].ravel()
-        if len(px) == 0:
-            return np.zeros((len(c), K), bool), qx, qy
-        r = self.config.ahead_radius
-        lo = px.searchsorted(qx - r)
-        count = px.searchsorted(qx + r, side="right") - lo
-        total = int(np.add.reduce(count))
-        if total == 0:
-            return np.zeros((len(c), K), bool), qx, qy
-        owner = np.arange(len(qx)).repeat(count)
-        idx = np.arange(total) + (lo - (np.add.accumulate(count) - count))[owner]
-        dx, dy = px[idx] - qx[owner], py[idx] - qy[owner]
-        d2 = dx * dx
-        d2 += dy * dy
-        return (np.bincount(owner[d2 < r * r], minlength=len(qx)) > 0).reshape(len(c), -1), qx, qy
+        return probe_hits(beams.by_x, c, d, offsets, self.config.ahead_radius)
 
     def _seen_through(self, beams: _Beams, qx: list[float], qy: list[float]) -> list[bool]:
-        """Whether the scanner sees through each place (qx[k], qy[k]): of the beams within
-        `ahead_radius` of its bearing, more than half end beyond it (or have no return).
-        False where no beam points there. A few places: plain Python floats, a slice of the
-        ranges each."""
-        r, n, inc, ranges = self.config.ahead_radius, beams.n, beams.inc, beams.ranges
-        out = []
-        for x, y in zip(qx, qy):
-            rq = math.hypot(x, y)
-            a = math.atan2(y, x) - beams.angle_min          # `segments.beam_offsets`
-            if beams.full_circle:
-                a %= 2 * math.pi
-            mid, half = a / inc, math.asin(min(r / rq, 1.0)) / inc
-            i0, i1 = math.floor(mid - half), math.ceil(mid + half)
-            if beams.full_circle:                           # the window goes on across the seam
-                seen = ranges.take(range(i0, i1 + 1), mode="wrap").tolist()
-            else:                                           # (a window outside the field of view: no beam)
-                lo, hi = max(i0, 0), min(i1 + 1, n)
-                seen = ranges[lo:hi].tolist() if hi > lo else []
-            far = rq + r
-            through = sum(1 for v in seen if not v < far)   # NaN (no return) passes
-            out.append(2 * through > len(seen) > 0)
-        return out
+        """`segments.seen_through` of the places (qx[k], qy[k]) in this scan."""
+        return seen_through(beams.ranges, beams.angle_min, beams.inc, beams.full_circle, qx, qy,
+                            self.config.ahead_radius)
 
     def _residual(self, beams, c, d, block_miss, open_miss, front_frac, beyond_on, missing, view, ok):
         cfg = self.config
@@ -785,7 +731,6 @@ def _kabsch_2d_rows(a: np.ndarray, b: np.ndarray, count: list[int]) -> list[tupl
 
 _COLUMNS = np.arange(4)
 _Z_ROW, _W_ROW = [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]           # the last rows of a planar 4 x 4 pose
-_TURN = np.array([-1.0, 1.0])                                   # (x, y) -> (-y, x) after a swap
 
 
 def _inverse_all(p: np.ndarray, cos: np.ndarray | None = None, sin: np.ndarray | None = None) -> np.ndarray:

@@ -15,6 +15,9 @@ Steps per scan (docs/detectors.md draws them):
    one block spacing in front of the face (the face is then a pallet's inner row, or the
    800 row of a pallet showing its 1200 side) is another, and such an inner row is
    reported only if the row in front of it is seen within `max_view_deg` (`inner_view`);
+   behind the face, the pallet's inner row seen empty at a block's place, or no return
+   at any place of the inner and back rows (three things in a row with nothing behind:
+   box rows, rack uprights) are two more (`segments.behind_costs`, shared with `icp`);
 6. the score is a logistic of the check's features (weights fitted by
    `python -m pallet_bench_lines.fit`);
 7. a face with a twin one block aside on its line, nearly as good, whose blocks have more
@@ -38,6 +41,7 @@ from pallet_bench.pallet import (
 from pallet_bench.scan import Scan
 from pallet_bench.segments import (
     beam_offsets,
+    behind_costs,
     block_centres,
     block_pair_proposals,
     blocks_ahead,
@@ -50,7 +54,9 @@ from pallet_bench.segments import (
     is_full_circle,
     nearest_index,
     point_ranges,
+    probe_hits,
     roll_seam,
+    sort_by_x,
     suppress_faces,
 )
 
@@ -59,7 +65,8 @@ MIN_SCORE = 1e-3        # faces scoring below this are dropped before the overla
 OUTSIDE_BAND = 0.05     # metres beyond each end of the face that the check looks at
 FACE_MODELS = {"800": FACE_800, "1200": FACE_1200}
 # the check's features, in `_features` column order; the residual is sum(w_<name> * feature)
-FEATURES = ("block", "open", "front", "rms", "missing", "beyond", "view", "absent", "inner", "widths", "ahead")
+FEATURES = ("block", "open", "front", "rms", "missing", "beyond", "view", "absent", "inner", "widths", "ahead",
+            "inner_empty", "no_inner")
 
 
 @dataclass
@@ -101,6 +108,11 @@ class LinesConfig:
     w_inner: float = 0.520              # residual weight: share of opening beams ending inside the body
     w_widths: float = 0.08              # residual weight: per cm the blocks' widths miss the nearest profile
     w_ahead: float = 2.0                # residual weight: blocks beyond one with another block 0.53 m in front, per block
+    # the pallet behind the face (`segments.behind_costs`, as in `icp`): the best mean AP of
+    # PDT #train, sim:standard and sim:hard of `python -m pallet_bench_lines.tune --dataset D
+    #   --grid w_inner_empty=0,1,2,3,4,6,8 --grid w_no_inner=0,1,2,3,4` (docs/detectors.md)
+    w_inner_empty: float = 8.0          # residual weight: per block whose inner-row place is seen empty
+    w_no_inner: float = 4.0             # residual weight: no return at any place of the inner and back rows
     ahead_radius: float = 0.06          # a return this close to where that block would be counts
     inner_view: bool = True             # a face with a row ahead is reported only if that row is seen within max_view_deg
     # a face's twin one block aside on its line (within this residual of it) whose blocks have
@@ -150,9 +162,9 @@ class LinesDetector:
         cfg = self.config
         self._weights = np.array([getattr(cfg, "w_" + f) for f in FEATURES])
         # the residual beyond which a face scores below MIN_SCORE (with 0.01 to spare for
-        # rounding), when `widths` and `ahead` can only raise it
+        # rounding), when `widths`, `ahead` and the costs behind can only raise it
         self._prune_residual = np.inf
-        if cfg.w_widths >= 0 and cfg.w_ahead >= 0:
+        if min(cfg.w_widths, cfg.w_ahead, cfg.w_inner_empty, cfg.w_no_inner) >= 0:
             self._prune_residual = cfg.score_offset + cfg.score_scale * np.log(1 / MIN_SCORE - 1) + 0.01
 
     def detect(self, scan: Scan) -> list[Detection]:
@@ -180,7 +192,7 @@ class LinesDetector:
     def _candidates(self, beams: "_Beams", model: FaceModel, prune: bool = False):
         """The refined face hypotheses of one model: centres (K, 2), directions (K, 2), their
         features (K, F) and whether each is possible (K,). (Also what `fit` learns from.)
-        `prune`: leave `widths` and `ahead` at 0 where the face scores below MIN_SCORE
+        `prune`: leave `widths`, `ahead` and the costs behind at 0 where the face scores below MIN_SCORE
         without them (they only add to its residual), for `_detect`, which drops those."""
         cfg = self.config
         c, d = self._proposals(beams, model)
@@ -218,8 +230,14 @@ class LinesDetector:
         feats[live, WIDTHS] = self._widths(beams, model, c, d, live)
         # and so does the look ahead of the face: a row of blocks in front of it (one stray
         # return ahead of one block is chance, clutter; two or more make a row)
+        by_x = sort_by_x(beams.valid_xy)
         feats[live, AHEAD] = inner_row_cost(beams.valid_xy, c[live], d[live], model,
-                                            cfg.ahead_radius)
+                                            cfg.ahead_radius, by_x)
+        if cfg.w_inner_empty or cfg.w_no_inner:
+            # and behind it: a pallet's inner blocks, seen beside or through the face
+            hit, qx, qy = probe_hits(by_x, c[live], d[live], _behind_offsets(model), cfg.ahead_radius)
+            feats[live, INNER_EMPTY], feats[live, NO_INNER] = behind_costs(
+                hit, qx, qy, beams.ranges, beams.angle_min, beams.inc, beams.full_circle, cfg.ahead_radius)
         if cfg.inner_view:
             # a face with a row of blocks in front of it is an inner row: the pallet's face is
             # that row, so it is reported only where that face could be, seen within
@@ -477,6 +495,15 @@ _RATIO_ROWS = [FEATURES.index(f) for f in ("block", "open", "front", "beyond", "
 _RATIO_SIGN = np.array([[-1.0], [-1.0], [1.0], [1.0], [1.0]])   # block, open: 1 - the share
 _RATIO_BASE = np.array([[1.0], [1.0], [0.0], [0.0], [0.0]])
 AHEAD = FEATURES.index("ahead")
+INNER_EMPTY, NO_INNER = FEATURES.index("inner_empty"), FEATURES.index("no_inner")
+
+
+@functools.lru_cache(maxsize=16)
+def _behind_offsets(model: FaceModel) -> tuple[np.ndarray, np.ndarray]:
+    """`segments.probe_hits`' offsets of the places one and two rows behind a face's blocks
+    (the inner row first), as `segments.behind_costs` takes them."""
+    centres = block_centres(model)
+    return np.tile(centres, 2), np.repeat([-model.row_spacing, -2 * model.row_spacing], len(centres))
 COS_5_DEG = float(np.cos(np.radians(5)))     # twins one block aside: within 5 deg
 
 
