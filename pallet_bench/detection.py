@@ -8,6 +8,7 @@ the face, towards the sensor side) in radians, or None where the detector cannot
 from __future__ import annotations
 
 import dataclasses
+import math
 import numbers
 import tomllib
 import typing
@@ -35,6 +36,22 @@ class Detection:
         if self.box is not None:
             d["box"] = [round(float(v), 2) for v in self.box]
         return d
+
+
+def checked_detections(detections) -> list[Detection]:
+    """What a detector returned, as a list, or a TypeError/ValueError saying what breaks
+    the contract: an item that is not a `Detection`, a non-finite score or position, or a
+    yaw that is neither None nor finite (NaN is not "no yaw": it poisons the tracker's
+    filter and cannot be written as JSON). `run` and `live` both call it, so a plugin's
+    bad frame counts as a failed frame in each rather than ending the command."""
+    out = list(detections)
+    for d in out:
+        if not isinstance(d, Detection):
+            raise TypeError(f"detect() returned {type(d).__name__}, not Detection")
+        if not (math.isfinite(d.score) and math.isfinite(d.x) and math.isfinite(d.y)
+                and (d.yaw is None or math.isfinite(d.yaw))):
+            raise ValueError(f"detect() returned a non-finite detection {d}")
+    return out
 
 
 @runtime_checkable

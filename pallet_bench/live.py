@@ -26,7 +26,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from .detection import Detector
+from .detection import Detector, checked_detections
 from .scan import Scan
 from .sources.base import Source
 
@@ -152,7 +152,7 @@ class LivePipeline:
                         self.egomotion.reset()
                 t0 = time.monotonic()
                 try:
-                    dets = self.detector.detect(scan)
+                    dets = checked_detections(self.detector.detect(scan))
                 except Exception as exc:  # a detector bug must not stop a vehicle's live loop
                     st.detector_errors += 1
                     self.on_error(scan, exc)

@@ -15,6 +15,7 @@ import pytest
 from live_plugin import NearestConfig, NearestDetector, _Plugin
 
 from pallet_bench import plugins
+from pallet_bench.detection import Detection
 from pallet_bench.scan import Scan, ScanSequence
 from pallet_bench.sources import open_dataset
 from pallet_bench.sources.npz import write_sequence
@@ -115,6 +116,25 @@ def test_live_cli_output_that_cannot_be_written_is_refused_before_the_run(cli, n
                          flag, tmp_path)
     assert code == 2 and out == ""
     assert err == f"pallet-bench live: error: {tmp_path}: is a folder, expected a file name\n"
+
+
+@pytest.mark.parametrize("bad", [None, [(0.9, 2.0, 0.0)], [Detection(0.9, 2.0, 0.0, float("nan"))]])
+def test_a_detector_breaking_the_contract_is_a_counted_error_not_the_end(tmp_path, bad):
+    """Live called the tracker with whatever detect() returned: None or a tuple ended the
+    loop (an internal error), a NaN yaw went into the filter. Now each is a skipped scan."""
+    from pallet_bench.live import LivePipeline
+    from pallet_bench.tracking import Tracker, TrackerConfig
+
+    class Bad(NearestDetector):
+        def detect(self, scan):
+            return bad if int(round(scan.stamp / 0.0625)) % 2 else super().detect(scan)
+
+    write_sequence(tmp_path / "ahead.npz", pallet_seq())
+    errors = []
+    pipe = LivePipeline(Bad(NearestConfig()), lambda: Tracker(TrackerConfig()), on_confirm=lambda c: None,
+                        on_error=lambda scan, exc: errors.append(type(exc).__name__))
+    st = pipe.run(open_dataset(f"npz:{tmp_path / 'ahead.npz'}"))
+    assert st.detector_errors == 20 and st.processed == 20 and set(errors) <= {"TypeError", "ValueError"}
 
 
 @pytest.mark.slow

@@ -154,6 +154,19 @@ def test_a_detector_raising_on_frame_3_is_counted_and_the_run_completes(dataset)
     assert [s["failures"] for s in r["per_sequence"]] == [1, 0]
 
 
+@pytest.mark.parametrize("bad", [Detection(0.9, 2.0, 0.0, float("nan")), Detection(0.9, float("inf"), 0.0),
+                                 (0.9, 2.0, 0.0)])
+def test_a_detection_breaking_the_contract_is_a_failed_frame(dataset, tmp_path, bad):
+    """A NaN yaw went through to the end and the results JSON refused it (an internal
+    error that lost the run); inf positions and tuples were already failed frames."""
+    spec = DetectorSpec("bad", "classical", BlobConfig, lambda c: type("Bad", (), {
+        "config": c, "detect": lambda self, scan: [bad]})(), 0.5)
+    r = run_job(Job(detector="bad", dataset=dataset, detections_path=str(tmp_path / "d.jsonl")), spec=spec)
+    assert r["failures"] == 18 and r["detection"]["fn"] == 12
+    json.dumps(r, allow_nan=False)
+    assert all(json.loads(line)["detections"] == [] for line in (tmp_path / "d.jsonl").read_text().splitlines())
+
+
 def test_average_frames_and_threshold(dataset):
     r = run_job(job(dataset, average_frames=2, threshold=0.95))
     assert r["frames"] == 9 and r["config"]["average_frames"] == 2

@@ -40,7 +40,7 @@ from typing import Callable
 import numpy as np
 
 from .. import __version__
-from ..detection import Detection, DetectorSpec, config_to_dict
+from ..detection import DetectorSpec, checked_detections, config_to_dict
 from ..errors import ConfigError, DatasetError, PluginError, UserError
 from ..scan import GroundTruth, ScanSequence, average_frames, frames_hash
 from .detection import MATCH_RADIUS_M, evaluate_detection, frames_from_logs
@@ -188,16 +188,6 @@ def one_thread():
 
 # -- the loop --------------------------------------------------------------------------
 
-def _checked(detections) -> list[Detection]:
-    out = list(detections)
-    for d in out:
-        if not isinstance(d, Detection):
-            raise TypeError(f"detect() returned {type(d).__name__}, not Detection")
-        if not (math.isfinite(d.score) and math.isfinite(d.x) and math.isfinite(d.y)):
-            raise ValueError(f"detect() returned a non-finite detection {d}")
-    return out
-
-
 def frame_truth(seq: ScanSequence, t: int):
     """(truth (K, 3) | None, truth_ids (K,) | None, has_pallet) of frame t: visible
     faces in that frame's sensor frame; has_pallet True when one is visible, False for
@@ -338,7 +328,7 @@ def _run_sequence(seq: ScanSequence, detector, tracker, ego, name: str, emit: Ev
         error = None
         t0 = time.perf_counter()
         try:
-            dets = _checked(detector.detect(scan))
+            dets = checked_detections(detector.detect(scan))
         except Exception as exc:  # one bad frame must not end a benchmark
             dets = []
             error = f"frame {i}: {type(exc).__name__}: {exc}".splitlines()[0]
