@@ -242,6 +242,14 @@ def test_subset_with_mats_keeps_the_labels_of_the_full_copy(tmp_path, pdt_dir, s
     assert summarize(open_dataset(f"pdt:{root / ALLDATA}"))["sequences"] == 3
 
 
+def test_a_folder_with_a_hash_in_its_name(tmp_path, pdt_dir):
+    """'pdt#3' was split at the '#' ('pdt' does not exist, '3' no selector); selectors still
+    follow the last '#'."""
+    root = pdt_subset(tmp_path, pdt_dir, ["Class1/Scan1.txt", "Class2/Scan2.txt"]).rename(tmp_path / "pdt#3")
+    assert [s.name for s in open_dataset(f"pdt:{root}").sequences()] == ["Class1/Scan1", "Class2/Scan2"]
+    assert [s.name for s in open_dataset(f"pdt:{root}#class2").sequences()] == ["Class2/Scan2"]
+
+
 def test_subset_without_mats_has_unknown_poses(tmp_path, pdt_dir):
     root = pdt_subset(tmp_path, pdt_dir, ["Class1/Scan1.txt", "Class1/Scan2.txt"])
     src = open_dataset(f"pdt:{root}")

@@ -82,6 +82,15 @@ def test_two_laser_topics_are_two_sequences(tmp_path):
     assert [s.name for s in open_dataset(f"rosbag:{bag}#rear/scan").sequences()] == ["two/rear/scan"]
 
 
+def test_a_bag_path_with_a_hash(tmp_path):
+    """'runs#3/two.bag' was split at its first '#' ('runs' does not exist); a ROS name holds
+    no '#', so the topic follows the last one."""
+    (tmp_path / "runs#3").mkdir()
+    bag = write_bag(tmp_path / "runs#3" / "two.bag", scans=_scan_rows(4), topic="/front/scan", extra_topic="/rear/scan")
+    assert len(list(open_dataset(f"rosbag:{bag}").sequences())) == 2
+    assert [s.name for s in open_dataset(f"rosbag:{bag}#/rear/scan").sequences()] == ["two/rear/scan"]
+
+
 def test_bag_without_laserscan(tmp_path):
     bag = write_bag(tmp_path / "talk.bag", strings=[(10**9, "hello")])
     with pytest.raises(DatasetError, match=r"talk.bag: no sensor_msgs/LaserScan topic; topics: /chatter"):

@@ -343,7 +343,7 @@ class PDTSource(Source):
     def __init__(self, spec: str, arg: str, seed: int = 0, grid: Grid = PDT_GRID, **options):
         super().__init__(spec, arg, seed)
         path, sep, sel = arg.rpartition("#")
-        if not sep or "/" in sel:
+        if not sep or "/" in sel or Path(arg).expanduser().exists():   # a folder named like 'runs#3' is a path
             path, sel = arg, ""
         elif not sel.strip():
             raise DatasetError(f"dataset spec '{spec}': nothing after '#'; selectors: {', '.join(GROUPS + SPLITS)}")

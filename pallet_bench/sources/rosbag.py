@@ -84,7 +84,12 @@ class RosbagSource(Source):
 
     def __init__(self, spec: str, arg: str, seed: int = 0, **options):
         super().__init__(spec, arg, seed)
-        path, _, topic = arg.partition("#")
+        # a ROS name cannot hold '#', so the last one separates the topic; a bag whose own
+        # path holds one ('runs#3/x.bag') is read whole
+        if Path(arg).exists() or "#" not in arg:
+            path, topic = arg, ""
+        else:
+            path, _, topic = arg.rpartition("#")
         self.path = Path(path)
         self.topic = ("/" + topic.lstrip("/")) if topic else None
         if not self.path.exists():
