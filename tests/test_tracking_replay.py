@@ -45,3 +45,14 @@ def test_replay_refuses_detections_of_another_dataset(recorded, tmp_path, capsys
     bad.write_text('{"sequence": "a", "frame": 0}\n')
     assert main(["--dataset", "sim:smoke", "--detections", str(bad)]) == 2
     assert "line 1" in capsys.readouterr().err
+
+
+def test_replay_of_a_file_that_is_not_text(recorded, tmp_path, capsys):
+    """A binary file (an .npz given by mistake) was a UnicodeDecodeError traceback: the
+    decoding fails in the reading, outside the per-record check."""
+    path, _ = recorded
+    binary = tmp_path / "scans.jsonl"
+    binary.write_bytes(path.read_bytes()[:300] + b"\n\xbe\xff\x00 not text\n")
+    assert main(["--dataset", "sim:smoke", "--detections", str(binary)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"replay: error: {binary}: not UTF-8 text, so not a --detections JSONL\n"

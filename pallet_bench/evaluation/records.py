@@ -71,17 +71,20 @@ def read_detections(path: str) -> dict[str, list[list[Detection]]]:
     except OSError as exc:
         raise UserError(f"{path}: cannot read: {exc.strerror}") from None
     with fh:
-        for n, line in enumerate(fh, 1):
-            if not line.strip():
-                continue
-            try:
-                rec = json.loads(line)
-                dets = [Detection(float(d["score"]), float(d["x"]), float(d["y"]),
-                                  None if d.get("yaw") is None else float(d["yaw"]))
-                        for d in rec["detections"]]
-                out.setdefault(str(rec["sequence"]), {})[int(rec["frame"])] = dets
-            except (ValueError, KeyError, TypeError) as exc:
-                raise DatasetError(f"{path}: line {n}: not a --detections record ({type(exc).__name__}: {exc})") from None
+        try:
+            for n, line in enumerate(fh, 1):
+                if not line.strip():
+                    continue
+                try:
+                    rec = json.loads(line)
+                    dets = [Detection(float(d["score"]), float(d["x"]), float(d["y"]),
+                                      None if d.get("yaw") is None else float(d["yaw"]))
+                            for d in rec["detections"]]
+                    out.setdefault(str(rec["sequence"]), {})[int(rec["frame"])] = dets
+                except (ValueError, KeyError, TypeError) as exc:
+                    raise DatasetError(f"{path}: line {n}: not a --detections record ({type(exc).__name__}: {exc})") from None
+        except UnicodeDecodeError:   # raised by the reading itself (a binary file), not by a record
+            raise DatasetError(f"{path}: not UTF-8 text, so not a --detections JSONL") from None
     frames = {}
     for name, by_index in out.items():
         if sorted(by_index) != list(range(len(by_index))):
