@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -176,3 +177,15 @@ def test_inspect_npz_and_bad_specs(tmp_path, cli):
     for spec in ("nope:x", "npz:", "npz"):
         code, _, err = cli("inspect", spec)
         assert code == 2 and err.count("\n") == 1
+
+
+def test_a_home_folder_tilde_in_a_dataset_spec(tmp_path, cli, monkeypatch):
+    """`--dataset npz:~/x.npz` reaches the program with the '~' (the shell expands it only
+    at the start of a word); pdt: expanded it, npz:, rosbag:, s3000: and sim: files did not."""
+    monkeypatch.setenv("HOME", str(tmp_path))
+    write_sequence(tmp_path / "s1.npz", _sequence())
+    (tmp_path / "suite.toml").write_text((Path(__file__).parents[1] / "pallet_bench/datasets/smoke.toml").read_text())
+    for spec in ("npz:~/s1.npz", "npz:~", "sim:~/suite.toml"):
+        code, out, err = cli("inspect", spec)
+        assert code == 0, err
+        assert f'"dataset": "{spec}"' in out    # the spec as given

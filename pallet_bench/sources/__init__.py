@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import os
 
 from ..errors import DatasetError
 from .base import Source, summarize
@@ -34,7 +35,8 @@ def open_dataset(spec: str, *, seed: int = 0, **options) -> Source:
     kind, arg = split_spec(spec)
     module_name, cls_name = SOURCES[kind].split(":")
     cls = getattr(importlib.import_module(module_name), cls_name)
-    return cls(spec=spec, arg=arg, seed=seed, **options)
+    # the shell leaves a '~' after 'KIND:' alone (it is not at the start of a word)
+    return cls(spec=spec, arg=os.path.expanduser(arg), seed=seed, **options)
 
 
 def dataset_seed(spec: str, seed: int = 0) -> int:
