@@ -47,14 +47,66 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _Stdout:
+    """`sys.stdout` that outlives its reader: when a write fails (`| head` closed the pipe,
+    a full disk) the rest of the output goes to /dev/null and the command goes on, so the
+    files it writes (results JSON, report, detections) are not lost with the terminal's
+    copy. `failed` keeps the first error."""
+
+    def __init__(self, stream):
+        self._stream = stream
+        self.failed: OSError | None = None
+
+    def write(self, text):
+        if self.failed is None:
+            try:
+                return self._stream.write(text)
+            except OSError as exc:
+                self._drop(exc)
+        return len(text)
+
+    def flush(self):
+        if self.failed is None:
+            try:
+                self._stream.flush()
+            except OSError as exc:
+                self._drop(exc)
+
+    def _drop(self, exc: OSError) -> None:
+        self.failed = exc
+        try:  # the interpreter's last flush at exit then writes to /dev/null, quietly
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, self._stream.fileno())
+            os.close(null)
+        except (OSError, ValueError):
+            pass
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
 def main(argv: list[str] | None = None) -> int:
+    before = sys.stdout
+    sys.stdout = _Stdout(before) if not isinstance(before, _Stdout) else before
+    try:
+        return _main(argv, sys.stdout)
+    finally:
+        sys.stdout = before
+
+
+def _main(argv: list[str] | None, out: _Stdout) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        if out.failed is not None and not isinstance(out.failed, BrokenPipeError):
+            print(f"pallet-bench {args.command}: error: cannot write to stdout ({one_line(out.failed)}); "
+                  f"the files it writes were written", file=sys.stderr)
+            return 2
+        return code
     except UserError as exc:
         print(f"pallet-bench {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return exc.exit_code

@@ -649,3 +649,45 @@ def test_plugin_module_that_adds_no_detector_is_named(cli, tmp_path):
                        "--json", tmp_path / "o.json")
     assert code == 2
     one_error_line(err, "run", "--plugin os: TypeError: provides no register_detectors hook")
+
+
+# -- stdout that goes away -------------------------------------------------------------------
+
+def _cli_process(*argv, stdout):
+    import subprocess
+    import sys
+    return subprocess.Popen([sys.executable, "-m", "pallet_bench.cli", *map(str, argv)], stdout=stdout,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def test_a_closed_pipe_on_stdout_loses_no_file(tmp_path):
+    """`pallet-bench run ... | head -1`: the reader goes away after the first line. The run
+    still writes its results JSON and detections and exits 0 (it was exit 1 from the
+    console's broken pipe, with nothing written)."""
+    import json
+    import subprocess
+
+    static_npz(tmp_path / "s.npz", T=400)
+    proc = _cli_process("run", "--dataset", f"npz:{tmp_path}/s.npz", "--json", tmp_path / "r.json",
+                        "--detections", tmp_path / "d.jsonl", stdout=subprocess.PIPE)
+    proc.stdout.readline()
+    proc.stdout.close()                      # as `head -1` does
+    err = proc.stderr.read()
+    assert proc.wait(timeout=120) == 0, err
+    assert err == ""
+    assert json.loads((tmp_path / "r.json").read_text())["frames"] == 400
+    assert len((tmp_path / "d.jsonl").read_text().splitlines()) == 400
+
+
+def test_stdout_on_a_full_disk_is_one_error_line(tmp_path):
+    """`pallet-bench inspect ... > /dev/full`: one line on stderr and exit 2 (it was an
+    internal error, exit 1); the command's own files are still written."""
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full on this system")
+    static_npz(tmp_path / "s.npz")
+    with open("/dev/full", "w") as full:
+        proc = _cli_process("inspect", f"npz:{tmp_path}/s.npz", "--json", tmp_path / "i.json", stdout=full)
+        err = proc.stderr.read()
+        assert proc.wait(timeout=120) == 2
+    one_error_line(err, "inspect", "cannot write to stdout ([Errno 28] No space left on device)")
+    assert (tmp_path / "i.json").is_file()
