@@ -113,7 +113,8 @@ def test_perfect_detector_has_ap_one_and_no_detections_ap_zero():
     assert evaluate_detection([frame([det(0.8, 3, 1)], truth)], 0.5).detection["ap"] == 1.0
     r = evaluate_detection([frame([], truth)], 0.5)
     assert r.detection["ap"] == 0.0 and r.detection["recall"] == 0.0
-    assert r.detection["precision"] is None and r.detection["f1"] is None
+    # no detection: precision undefined, but F1 = 2 tp / (2 tp + fp + fn) = 0 like recall
+    assert r.detection["precision"] is None and r.detection["f1"] == 0.0
 
 
 # --- nulls and which frames count --------------------------------------------------------
@@ -128,6 +129,7 @@ def test_nulls_where_the_data_cannot_support_a_figure():
                                                    "yaw_rmse_deg", "yaw_median_deg"))
     neg = evaluate_detection([frame([det(0.9, 1, 1)], [])], 0.5).detection
     assert neg["ap"] is None and neg["recall"] is None      # no positives: no AP, no recall
+    assert neg["f1"] is None                                 # ... and no F1
     assert neg["precision"] == 0.0 and neg["fp"] == 1
 
 

@@ -226,9 +226,9 @@ def evaluate_detection(frames: Sequence[FrameData], threshold: float,
     fn_t = n_pos - tp_t
     precision = _ratio(tp_t, tp_t + fp_t)
     recall = _ratio(tp_t, n_pos)
-    f1 = None
-    if precision is not None and recall is not None:
-        f1 = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
+    # F1 = 2 tp / (2 tp + fp + fn) wherever there are pallets to find, also with no
+    # detection at all (precision undefined: F1 = recall = 0); null on known negatives
+    f1 = _ratio(2 * tp_t, 2 * tp_t + fp_t + fn_t) if known and n_pos else None
     detection = {
         "ap": average_precision(recall_c, precision_c) if n_pos else None,
         "precision": precision, "recall": recall, "f1": f1,
