@@ -266,6 +266,51 @@ def test_inner_row_veto_flags_a_row_in_front_only():
     assert flags == [[True, False], [False, False], [True, False], [False, False]]
 
 
+
+@pytest.mark.parametrize("where", [(1.5, 0, 0), (2.0, 10, 20), (2.5, -15, -30)])
+def test_behind_check_flags_a_row_with_nothing_behind_not_a_pallet(where):
+    """`behind_veto` (default on, `behind_scale` 0.1): a fitted face whose pallet is not
+    behind it (three blocks in a row and nothing else: box rows, rack uprights, PDT's
+    Class2 look-alikes) is flagged, a EUR pallet's face is not; an unfitted face is left alone."""
+    from detector_scenes import face_pose, front_row_only, pallet_scene, scan_of
+    from pallet_bench.pallet import pallet_body_frame
+    from pallet_bench_frcnn.detector import FrcnnDetector
+
+    assert FrcnnConfig().behind_veto is True and FrcnnConfig().behind_scale == 0.1
+    pose = face_pose(*where)
+    body = pallet_body_frame(pose)
+    face = (float(body[0]), float(body[1]), float(pose[2]))
+    for seed in (0, 1):
+        for world, flagged in ((pallet_scene(pose), False), (front_row_only(pose), True)):
+            scan = scan_of(world, seed=seed)
+            assert FrcnnDetector._nothing_behind(scan, scan.points(), [face, None]).tolist() == [flagged, False]
+    with pytest.raises(ValueError, match="behind_scale"):
+        FrcnnConfig(behind_scale=1.5)
+
+
+@pytest.mark.skipif(not wfile.shipped_path("fast").is_file(), reason="shipped fast weights not built yet")
+def test_shipped_detector_with_the_behind_check_keeps_pallets_and_drops_bare_rows():
+    """End to end with the shipped weights: on bare rows of three blocks the networks alone
+    reach 0.5 somewhere (0.07-0.68 here); with the behind check every row scores below the
+    threshold, and every pallet's score is what it was."""
+    from detector_scenes import face_pose, front_row_only, pallet_scene, scan_of
+    from pallet_bench.plugins import load_detector
+
+    on, off = load_detector("frcnn")[1], load_detector("frcnn", {"behind_veto": "false"})[1]
+
+    def score(det, scan, pose):
+        return max((d.score for d in det.detect(scan) if np.hypot(d.x - pose[0], d.y - pose[1]) < 0.3), default=0.0)
+
+    rows_off = []
+    for where in [(1.5, 0, 0), (2.0, 10, 20), (2.5, -15, -30), (1.2, 20, 0)]:
+        pose = face_pose(*where)
+        for seed in (0, 1):
+            row, pallet = scan_of(front_row_only(pose), seed=seed), scan_of(pallet_scene(pose), seed=seed)
+            assert score(on, row, pose) < 0.5, (where, seed)
+            assert score(on, pallet, pose) == score(off, pallet, pose), (where, seed)
+            rows_off.append(score(off, row, pose))
+    assert max(rows_off) >= 0.5
+
 @pytest.mark.skipif(not wfile.shipped_path("fast").is_file(), reason="shipped fast weights not built yet")
 def test_region_pose_is_the_best_lines_face_in_the_box_else_the_fit():
     """`pose="lines"` (default): a region's pose is the best `lines` hypothesis (score >=

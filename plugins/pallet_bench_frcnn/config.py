@@ -23,6 +23,14 @@ class FrcnnConfig:
     # inner 800 row (a pallet showing its 1200 side: most of PDT's Class2 look-alikes), not a
     # front face: dropped. A geometric check after the networks, not learned (docs/frcnn.md).
     ahead_veto: bool = True
+    # a fitted face with nothing behind it where a pallet's inner blocks must show (an inner
+    # row's place seen empty, or no return at any place of the inner and back rows:
+    # `segments.behind_costs`) is most likely a row of three things, not a pallet: its score
+    # is multiplied by behind_scale (0: dropped). The same kind of check as ahead_veto,
+    # after the networks; 0.1 ranks such faces below the rest and keeps them for AP and the
+    # tracker's evidence (PDT #train AP 0.9795 -> 0.981 where 0 gives 0.9794; docs/frcnn.md).
+    behind_veto: bool = True
+    behind_scale: float = 0.1
     # the face pose of a region: "lines", the best `lines` face hypothesis (its check of the
     # block/opening pattern on the beams) scoring >= pose_min_score inside the region, else
     # the line fit of the region's points; "icp": the same with the `icp` detector's
@@ -42,6 +50,8 @@ class FrcnnConfig:
             raise ValueError("pose_min_score must lie in [0, 1] and pose_box_pad_px be >= 0")
         if not 0.0 <= self.score_min <= 1.0:
             raise ValueError("score_min must lie in [0, 1]")
+        if not 0.0 <= self.behind_scale <= 1.0:
+            raise ValueError("behind_scale must lie in [0, 1]")
         if self.threads < 0:   # torch.set_num_threads raised on it in the first frame's setup
             raise ValueError(f"threads must be >= 0 (0 = torch's own setting), not {self.threads}")
 

@@ -11,11 +11,13 @@ from pallet_bench.detection import Detection
 from pallet_bench.errors import require
 from pallet_bench.pallet import FACE_800
 from pallet_bench.scan import Scan
-from pallet_bench.segments import inner_row_cost
+from pallet_bench.segments import behind_costs, block_centres, inner_row_cost, is_full_circle, probe_hits, sort_by_x
 
 from . import weights as wfile
 from .config import Arch, FrcnnConfig
 from .pose import fit_face, in_box, points_in_box
+
+AHEAD_RADIUS = 0.06   # a return this close to a block's place counts (`segments.inner_row_cost`'s default)
 
 log = logging.getLogger("pallet_bench.frcnn")
 
@@ -136,6 +138,24 @@ class FrcnnDetector:
             out[fitted] = inner_row_cost(points, pose[:, :2], along, FACE_800) > 0
         return out
 
+    @staticmethod
+    def _nothing_behind(scan: Scan, points: np.ndarray, faces) -> np.ndarray:
+        """(K,) True where a fitted face lacks the pallet behind it: an inner row's place
+        seen empty, or no return at any place of the inner and back rows
+        (`segments.behind_costs`, the classical detectors' costs)."""
+        out = np.zeros(len(faces), bool)
+        fitted = [k for k, f in enumerate(faces) if f is not None and f[2] is not None]
+        if fitted and len(points):
+            pose = np.array([faces[k][:3] for k in fitted], np.float64)
+            along = np.stack([-np.sin(pose[:, 2]), np.cos(pose[:, 2])], axis=1)
+            centres = block_centres(FACE_800)
+            offsets = (np.tile(centres, 2), np.repeat([-FACE_800.row_spacing, -2 * FACE_800.row_spacing], len(centres)))
+            hit, qx, qy = probe_hits(sort_by_x(points), pose[:, :2], along, offsets, AHEAD_RADIUS)
+            empty, none = behind_costs(hit, qx, qy, scan.ranges.astype(np.float64), scan.angle_min,
+                                       scan.angle_increment, is_full_circle(scan), AHEAD_RADIUS)
+            out[fitted] = (empty > 0) | (none > 0)
+        return out
+
     def _poses(self, scan: Scan, points: np.ndarray, boxes: np.ndarray) -> list:
         """Each region's face (x, y, yaw) or None: the best hypothesis of the `pose` detector
         (`lines` or `icp`) inside the box when one scores enough, else the fit of its points."""
@@ -177,6 +197,8 @@ class FrcnnDetector:
             scores[fitted] = self.fine_scores(points, [faces[k] for k in fitted])
         if self.config.ahead_veto:
             scores = scores * ~self._inner_rows(points, faces)
+        if self.config.behind_veto:
+            scores = scores * np.where(self._nothing_behind(scan, points, faces), self.config.behind_scale, 1.0)
         t4 = time.perf_counter()
         out = []
         for box, s, face in zip(boxes, scores, faces):
