@@ -162,3 +162,29 @@ def test_to_scan_equals_the_preprocessing_rule():
     np.testing.assert_array_equal(fast.ranges, ref.ranges)
     np.testing.assert_array_equal(fast.flags, ref.flags)
     assert fast.ranges.dtype == np.float32 and fast.flags.dtype == np.uint8
+
+
+def test_a_damaged_capture_is_read_and_warned_about_once(tmp_path, caplog):
+    """A capture with a corrupted and a cut-off telegram gives its good scans (the run goes
+    on, exit 0) and one warning saying what was skipped; `inspect`'s counters say it too.
+    (It used to say nothing during `run`.)"""
+    import logging
+
+    from pallet_bench.sources import open_dataset
+
+    good = [encode_telegram(values_for(761, i), scan_number=i) for i in range(4)]
+    bad = bytearray(good[1])
+    bad[200] ^= 0x10
+    cap = tmp_path / "damaged.bin"
+    cap.write_bytes(good[0] + bytes(bad) + good[2] + good[3][:700])
+    with caplog.at_level(logging.WARNING):
+        scans = [f.scan for f in open_dataset(f"s3000:{cap}").frames()]
+    assert len(scans) == 2
+    warned = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warned) == 1 and "1 telegram(s) with a bad CRC and 1 cut off skipped" in warned[0], warned
+    caplog.clear()
+    clean = tmp_path / "clean.bin"
+    clean.write_bytes(good[0] + good[2])
+    with caplog.at_level(logging.WARNING):
+        assert len(list(open_dataset(f"s3000:{clean}").frames())) == 2
+    assert not [r for r in caplog.records if r.levelno == logging.WARNING]

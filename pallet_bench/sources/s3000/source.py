@@ -3,6 +3,7 @@ capture of the same stream). An existing regular file is a capture; anything els
 device path."""
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 from typing import Callable, Iterator, NamedTuple
@@ -15,6 +16,8 @@ from .capture import CaptureWriter, read_times
 from .codec import GEOMETRIES, StreamDecoder
 from .serial_link import DEFAULT_BAUD, check_baud, read_chunks
 from .stamps import ChunkClock, StampMaker
+
+log = logging.getLogger(__name__)
 
 INSPECT_SECONDS = 2.0
 
@@ -156,9 +159,13 @@ class S3000Source(Source):
                 if self.frames_limit is not None and n >= self.frames_limit:
                     return
         dec.finish()
-        if dec.counters.telegrams == 0:
+        c = dec.counters
+        if c.telegrams == 0:
             raise DatasetError(f"{self.capture}: no valid S3000 telegram in {len(data)} bytes "
-                               f"({dec.counters.crc_errors} CRC errors, {dec.counters.bytes_skipped} bytes skipped)")
+                               f"({c.crc_errors} CRC errors, {c.bytes_skipped} bytes skipped)")
+        if c.crc_errors or c.truncated:   # the good telegrams are used; say what was not, once
+            log.warning("%s: %d telegram(s) with a bad CRC and %d cut off skipped (%d bytes); %d read",
+                        self.capture, c.crc_errors, c.truncated, c.bytes_skipped, c.telegrams)
 
     def stream(self) -> Iterator[tuple[str, Scan]]:
         for f in self.frames():
