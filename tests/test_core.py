@@ -139,7 +139,7 @@ def test_npz_round_trip_is_exact_and_deterministic(tmp_path):
     (lambda a: a.update(ranges=np.zeros((0, 11), np.float32)), "no frames or no beams"),
     (lambda a: a.update(ranges=a["ranges"].astype(np.int32)), "dtype int32"),
     (lambda a: a.update(odom=np.zeros((2, 3))), "'odom' has shape"),
-    (lambda a: a.update(extra=np.zeros(1)), "unknown array"),
+    (lambda a: a.update(gt_palets=a.pop("gt_pallets")), r"unknown array 'gt_palets' \(did you mean 'gt_pallets'\?\)"),
     (lambda a: a.update(angle_increment=np.float64(0)), "not a valid scan geometry"),
 ])
 def test_npz_validation_names_file_array_and_problem(tmp_path, mutate, message):
@@ -151,6 +151,23 @@ def test_npz_validation_names_file_array_and_problem(tmp_path, mutate, message):
     with pytest.raises(DatasetError, match=message) as exc:
         read_sequence(path)
     assert "bad.npz" in str(exc.value)
+
+
+def test_npz_arrays_of_the_users_own_are_ignored_with_a_warning(tmp_path, caplog):
+    """Arrays that are not part of the format (a user's `frame_id`) and are no near miss of
+    a format name are read past, with one warning naming them; the sequence is as without."""
+    import logging
+
+    from pallet_bench.sources.npz import sequence_to_arrays
+
+    arrays = sequence_to_arrays(_sequence())
+    plain = read_sequence(write_npz(tmp_path / "plain.npz", dict(arrays)))
+    arrays.update(frame_id=np.arange(5), operator=np.array("me"))
+    with caplog.at_level(logging.WARNING):
+        extra = read_sequence(write_npz(tmp_path / "extra.npz", arrays))
+    assert frames_hash([extra]) == frames_hash([ScanSequence(extra.name, plain.scans)])
+    warned = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warned) == 1 and "frame_id, operator are not part of the format" in warned[0]
 
 
 def test_truncated_npz_is_a_clear_error(tmp_path, cli):

@@ -6,7 +6,9 @@ and atomic (a temporary name, then a rename), so a crash never leaves a half fil
 """
 from __future__ import annotations
 
+import difflib
 import io
+import logging
 import os
 import tempfile
 import zipfile
@@ -19,6 +21,8 @@ import numpy as np
 from ..errors import DatasetError
 from ..scan import GroundTruth, Scan, ScanSequence
 from .base import Source, span_problem
+
+log = logging.getLogger(__name__)
 
 REQUIRED = ("ranges", "angle_min", "angle_increment", "stamps")
 OPTIONAL = ("range_min", "range_max", "intensities", "odom", "gt_sensor_pose", "gt_pallets",
@@ -134,9 +138,16 @@ def read_sequence(path: str | os.PathLike) -> ScanSequence:
     for name in REQUIRED:
         if name not in arrays:
             raise _fail(path, f"missing array '{name}'")
-    unknown = set(arrays) - set(REQUIRED) - set(OPTIONAL)
+    unknown = sorted(set(arrays) - set(REQUIRED) - set(OPTIONAL))
+    # a near miss of a format name is a typo that would silently change the meaning (no
+    # `gt_pallets` means "truth unknown"): refused; anything else is the user's own data
+    known = list(REQUIRED) + list(OPTIONAL)
+    for name in unknown:
+        near = difflib.get_close_matches(name, known, n=1, cutoff=0.8)
+        if near:
+            raise _fail(path, f"unknown array '{name}' (did you mean '{near[0]}'?)")
     if unknown:
-        raise _fail(path, f"unknown array(s) {', '.join(sorted(unknown))}")
+        log.warning("%s: array(s) %s are not part of the format: ignored", path, ", ".join(unknown))
     ranges = _check(path, "ranges", arrays["ranges"], "f", (None, None))
     T, N = ranges.shape
     if T == 0 or N == 0:
