@@ -40,9 +40,10 @@ class Detection:
 
 def checked_detections(detections) -> list[Detection]:
     """What a detector returned, as a list, or a TypeError/ValueError saying what breaks
-    the contract: an item that is not a `Detection`, a non-finite score or position, or a
+    the contract: an item that is not a `Detection`, a non-finite score or position, a
     yaw that is neither None nor finite (NaN is not "no yaw": it poisons the tracker's
-    filter and cannot be written as JSON). `run` and `live` both call it, so a plugin's
+    filter and cannot be written as JSON), or a score outside [0, 1] (the tracker's
+    decision rules read it as a probability). `run` and `live` both call it, so a plugin's
     bad frame counts as a failed frame in each rather than ending the command."""
     out = list(detections)
     for d in out:
@@ -51,6 +52,8 @@ def checked_detections(detections) -> list[Detection]:
         if not (math.isfinite(d.score) and math.isfinite(d.x) and math.isfinite(d.y)
                 and (d.yaw is None or math.isfinite(d.yaw))):
             raise ValueError(f"detect() returned a non-finite detection {d}")
+        if not 0.0 <= d.score <= 1.0:
+            raise ValueError(f"detect() returned a score outside [0, 1]: {d}")
     return out
 
 

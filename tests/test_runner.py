@@ -155,7 +155,7 @@ def test_a_detector_raising_on_frame_3_is_counted_and_the_run_completes(dataset)
 
 
 @pytest.mark.parametrize("bad", [Detection(0.9, 2.0, 0.0, float("nan")), Detection(0.9, float("inf"), 0.0),
-                                 (0.9, 2.0, 0.0)])
+                                 (0.9, 2.0, 0.0), Detection(1.5, 2.0, 0.0), Detection(-0.1, 2.0, 0.0)])
 def test_a_detection_breaking_the_contract_is_a_failed_frame(dataset, tmp_path, bad):
     """A NaN yaw went through to the end and the results JSON refused it (an internal
     error that lost the run); inf positions and tuples were already failed frames."""
