@@ -54,6 +54,14 @@ def test_record_bag(cli, rosbag_path, tmp_path):
     assert len(seq) == 50 and seq.scans[0].beams == 512
 
 
+def test_out_must_be_an_npz_name(cli, tmp_path):
+    """`--out x.txt` wrote an .npz archive under a name `npz:` never reads."""
+    write_sequence(tmp_path / "a.npz", small_seq())
+    code, _, err = cli("record", "--dataset", f"npz:{tmp_path / 'a.npz'}", "--out", tmp_path / "o.txt")
+    assert code == 2 and "expected a .npz file name" in err and err.count("\n") == 1
+    assert not (tmp_path / "o.txt").exists()
+
+
 def test_raw_needs_an_s3000_source(cli, tmp_path):
     write_sequence(tmp_path / "a.npz", small_seq())
     code, _, err = cli("record", "--dataset", f"npz:{tmp_path / 'a.npz'}", "--out", tmp_path / "o.npz",

@@ -30,6 +30,8 @@ def main(args) -> int:
         raise ConfigError(f"--frames {args.frames}: expected a positive number")
     check_distinct({"--out": args.out, "--raw": args.raw}, args.dataset)
     out = check_writable(args.out)
+    if out.suffix != ".npz":   # `npz:` reads only .npz names: x.txt would hide an archive
+        raise ConfigError(f"--out {args.out}: expected a .npz file name (e.g. {args.out}.npz)")
     options = {}
     if args.raw:
         if split_spec(args.dataset)[0] != "s3000":
