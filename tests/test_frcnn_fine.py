@@ -53,7 +53,8 @@ def test_weights_with_a_fine_stage_load_and_rescore(tmp_path):
         fine[-1].bias.copy_(torch.tensor([-20.0, 20.0]))
     path = tmp_path / "w.pt"
     wfile.save(path, {"arch": arch.to_meta()}, region.state_dict(), clf.state_dict(), fine.state_dict())
-    det = FrcnnDetector(FrcnnConfig(weights=str(path), score_min=0.0))
+    # the behind check off: it would scale the untrained regions' faces off the pallet
+    det = FrcnnDetector(FrcnnConfig(weights=str(path), score_min=0.0, behind_veto=False))
     assert det.fine is not None and "fine" in wfile.load(path)
     dets, stages = det.detect_timed(pallet_scan((1.6, 0.25, np.pi - 0.15)))
     assert set(stages) == {"bitmap", "networks", "pose", "fine"}
