@@ -85,6 +85,21 @@ class _Stdout:
         return getattr(self._stream, name)
 
 
+def _on_stdout(argv: list[str]) -> list[str]:
+    """The options in `argv` whose value is stdout by name (`--json /dev/stdout`, also
+    `--json=/dev/stdout`): their output went where the failed writes went."""
+    from .evaluation.records import std_stream
+
+    found = []
+    for before, arg in zip([""] + argv, argv):
+        option, eq, value = arg.partition("=")
+        if eq and option.startswith("-") and std_stream(value) is sys.stdout:
+            found.append(f"{option} {value}")
+        elif before.startswith("-") and std_stream(arg) is sys.stdout:
+            found.append(f"{before} {arg}")
+    return found
+
+
 def main(argv: list[str] | None = None) -> int:
     before = sys.stdout
     sys.stdout = _Stdout(before) if not isinstance(before, _Stdout) else before
@@ -103,8 +118,11 @@ def _main(argv: list[str] | None, out: _Stdout) -> int:
     try:
         code = int(args.func(args) or 0)
         if out.failed is not None and not isinstance(out.failed, BrokenPipeError):
-            print(f"pallet-bench {args.command}: error: cannot write to stdout ({one_line(out.failed)}); "
-                  f"the files it writes were written", file=sys.stderr)
+            lost = _on_stdout(sys.argv[1:] if argv is None else [str(a) for a in argv])
+            what = (f"{', '.join(lost)} went there and is lost, the other files were written" if lost
+                    else "the files it writes were written")
+            print(f"pallet-bench {args.command}: error: cannot write to stdout ({one_line(out.failed)}); {what}",
+                  file=sys.stderr)
             return 2
         return code
     except UserError as exc:

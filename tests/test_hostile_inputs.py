@@ -691,3 +691,22 @@ def test_stdout_on_a_full_disk_is_one_error_line(tmp_path):
         assert proc.wait(timeout=120) == 2
     one_error_line(err, "inspect", "cannot write to stdout ([Errno 28] No space left on device)")
     assert (tmp_path / "i.json").is_file()
+
+
+@pytest.mark.parametrize("output", ["--json", "--detections"])
+def test_an_output_given_as_stdout_on_a_full_disk_is_said_lost(tmp_path, output):
+    """`pallet-bench run ... --json /dev/stdout > /dev/full`: the output the user asked
+    for went to stdout and is lost; the error line says so (it said "the files it writes
+    were written") and names it, exit 2."""
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full on this system")
+    static_npz(tmp_path / "s.npz")
+    other = "--detections" if output == "--json" else "--json"
+    with open("/dev/full", "w") as full:
+        proc = _cli_process("run", "--dataset", f"npz:{tmp_path}/s.npz", output, "/dev/stdout",
+                            other, tmp_path / "other", stdout=full)
+        err = proc.stderr.read()
+        assert proc.wait(timeout=120) == 2
+    one_error_line(err, "run", "cannot write to stdout ([Errno 28] No space left on device)")
+    assert f"{output} /dev/stdout went there and is lost" in err and "the files it writes" not in err, err
+    assert (tmp_path / "other").is_file()
