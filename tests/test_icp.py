@@ -373,3 +373,27 @@ def test_icp_merges_the_inner_row_into_the_face_on_pdt(pdt_dir):
             label = seq.truth.in_sensor_frame(t)[0]
             best = max(det.detect(scan), key=lambda d: d.score)
             assert np.hypot(best.x - label[0], best.y - label[1]) < 0.2, (seq.name, t)
+
+
+def test_behind_costs_do_not_depend_on_the_sign_of_the_face_direction():
+    """`segments.probe_hits` turns each face's normal towards the sensor, so the places
+    behind a face and both costs of `behind_costs` are the same for d and -d (lines' and
+    icp's proposals happen to give one sign; frcnn's faces come from a yaw): a bare row is
+    charged, the pallet is not, either way."""
+    from pallet_bench.segments import behind_costs, block_centres, probe_hits, sort_by_x
+
+    centres = block_centres(FACE_800)
+    offsets = (np.tile(centres, 2), np.repeat([-FACE_800.row_spacing, -2 * FACE_800.row_spacing], len(centres)))
+    for where in ((1.5, 0, 0), (2.0, 10, 20), (2.5, -15, -30)):
+        pose = face_pose(*where)
+        c, d = true_face(pose)
+        for world, charged in ((pallet_scene(pose), False), (front_row_only(pose), True)):
+            scan = scan_of(world, seed=0)
+            costs = []
+            for sign in (1.0, -1.0):
+                hit, qx, qy = probe_hits(sort_by_x(scan.points()), c, sign * d, offsets, 0.06)
+                empty, none = behind_costs(hit, qx, qy, scan.ranges.astype(np.float64), scan.angle_min,
+                                           scan.angle_increment, False, 0.06)
+                costs.append((float(empty[0]), float(none[0])))
+            assert costs[0] == costs[1], (where, charged, costs)
+            assert (costs[0] != (0.0, 0.0)) == charged, (where, charged, costs)
