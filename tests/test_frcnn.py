@@ -297,9 +297,13 @@ def test_shipped_detector_with_the_behind_check_keeps_pallets_and_drops_bare_row
     from pallet_bench.plugins import load_detector
 
     on, off = load_detector("frcnn")[1], load_detector("frcnn", {"behind_veto": "false"})[1]
+    half = load_detector("frcnn", {"behind_scale": "0.5"})[1]
+
+    def scores(det, scan, pose):
+        return sorted(d.score for d in det.detect(scan) if np.hypot(d.x - pose[0], d.y - pose[1]) < 0.3)
 
     def score(det, scan, pose):
-        return max((d.score for d in det.detect(scan) if np.hypot(d.x - pose[0], d.y - pose[1]) < 0.3), default=0.0)
+        return max(scores(det, scan, pose), default=0.0)
 
     rows_off = []
     for where in [(1.5, 0, 0), (2.0, 10, 20), (2.5, -15, -30), (1.2, 20, 0)]:
@@ -309,6 +313,9 @@ def test_shipped_detector_with_the_behind_check_keeps_pallets_and_drops_bare_row
             assert score(on, row, pose) < 0.5, (where, seed)
             assert score(on, pallet, pose) == score(off, pallet, pose), (where, seed)
             rows_off.append(score(off, row, pose))
+            # a flagged face's score is behind_scale times the networks' (then score_min applies)
+            scaled = [0.5 * s for s in scores(off, row, pose) if 0.5 * s >= half.config.score_min]
+            assert scores(half, row, pose) == pytest.approx(scaled, abs=1e-6), (where, seed)
     assert max(rows_off) >= 0.5
 
 @pytest.mark.skipif(not wfile.shipped_path("fast").is_file(), reason="shipped fast weights not built yet")
