@@ -710,3 +710,21 @@ def test_an_output_given_as_stdout_on_a_full_disk_is_said_lost(tmp_path, output)
     one_error_line(err, "run", "cannot write to stdout ([Errno 28] No space left on device)")
     assert f"{output} /dev/stdout went there and is lost" in err and "the files it writes" not in err, err
     assert (tmp_path / "other").is_file()
+
+
+def test_live_ends_when_the_reader_of_its_stdout_goes_away(tmp_path):
+    """`pallet-bench live ... | head -1` on an endless scanner: the closed pipe ends the
+    stream as Ctrl-C does (its --json summary written, exit 0), a few scans after the next
+    confirmed pallet; it ran on to the stream's end, printing to nowhere (on a serial
+    scanner, for ever)."""
+    import json
+    import subprocess
+
+    proc = _cli_process("live", "--dataset", "sim:standard", "--detector", "lines", "--json", tmp_path / "l.json",
+                        stdout=subprocess.PIPE)
+    assert proc.stdout.readline().startswith("t=")
+    proc.stdout.close()
+    err = proc.stderr.read()
+    assert proc.wait(timeout=120) == 0, err
+    summary = json.loads((tmp_path / "l.json").read_text())
+    assert summary["confirmed"] < 45 and summary["processed"] < 4394 // 2, summary

@@ -3,6 +3,7 @@ the live stream, printing each pallet as it is confirmed."""
 from __future__ import annotations
 
 import sys
+import threading
 
 from .common import add_dataset, add_detector_settings, check_distinct, check_writable, write_json
 
@@ -88,9 +89,19 @@ def _main(args) -> int:
     tracker_config = TrackerConfig(**LIVE_TRACKER_LIMITS)
     ego = _egomotion(args.egomotion)
     source = open_dataset(args.dataset, seed=args.seed)
-    pipe = LivePipeline(detector, lambda: Tracker(tracker_config), ego, on_start=lambda scan: print(
-        f"live: receiving {scan.beams}-beam scans from {args.dataset}; confirmed pallets below "
-        f"(t, id, x, y in m, yaw in deg, sensor frame); Ctrl-C ends", file=sys.stderr, flush=True),
+    stop = threading.Event()
+
+    def confirmed(c) -> None:
+        print(c.line(), flush=True)
+        # the CLI's stdout outlives its reader (`| head`) so that files are not lost; the
+        # confirmations are this command's output, so a stdout gone ends the stream as Ctrl-C does
+        if getattr(sys.stdout, "failed", None) is not None:
+            stop.set()
+
+    pipe = LivePipeline(
+        detector, lambda: Tracker(tracker_config), ego, on_confirm=confirmed, on_start=lambda scan: print(
+            f"live: receiving {scan.beams}-beam scans from {args.dataset}; confirmed pallets below "
+            f"(t, id, x, y in m, yaw in deg, sensor frame); Ctrl-C ends", file=sys.stderr, flush=True),
         on_error=_report_first_error())
     if args.json:   # before the run: a live session may last hours and its summary comes at the end
         check_writable(args.json, stream_ok=True)
@@ -99,7 +110,7 @@ def _main(args) -> int:
         pipe.trace = []
     with stop_on_signals():
         try:
-            pipe.run(source, realtime=args.realtime, max_frames=args.frames)
+            pipe.run(source, realtime=args.realtime, max_frames=args.frames, stop=stop)
         except KeyboardInterrupt:
             pass
     if args.trace:
