@@ -148,9 +148,11 @@ def test_ctrl_c_ends_live_cleanly(tmp_path):
     with PtySimulator(link=link, rate_hz=16, seed=3):
         # PYTHONFAULTHANDLER: if it ever hangs, SIGABRT below prints where, in the failure
         env = dict(os.environ, PYTHONFAULTHANDLER="1")
+        # SIGINT's default restored: a shell starts background jobs (a CI step run with `&`)
+        # with it ignored, and the child inherits that
         p = subprocess.Popen([sys.executable, "-m", "pallet_bench.cli", "live", "--dataset", f"s3000:{link}",
                               "--detector", "lines"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             env=env)
+                             env=env, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         assert p.stderr.readline().startswith("live: ")       # set up and reading
         time.sleep(2.0)
         p.send_signal(signal.SIGINT)
