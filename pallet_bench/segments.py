@@ -617,15 +617,21 @@ def seen_through(ranges: np.ndarray, angle_min: float, inc: float, full_circle: 
 
 
 def behind_costs(hit: np.ndarray, qx: np.ndarray, qy: np.ndarray, ranges: np.ndarray, angle_min: float,
-                 inc: float, full_circle: bool, radius: float) -> tuple[np.ndarray, np.ndarray]:
+                 inc: float, full_circle: bool, radius: float,
+                 max_range: float = math.inf) -> tuple[np.ndarray, np.ndarray]:
     """The two costs of the pallet behind P faces, from `probe_hits` (P, 2B) of their B
     blocks' places one and two rows behind them (the inner row first): how many of the
     inner row's places are seen empty (no return there, and `seen_through`; a place hidden
     behind the face's own block is unknown and costs nothing), and 1 where none of the 2B
     places has a return at all. A pallet's inner blocks show beside or through its face; a
-    row of three things with nothing behind it (boxes, rack uprights) is not a pallet."""
+    row of three things with nothing behind it (boxes, rack uprights) is not a pallet.
+    Places beyond `max_range` (less `radius`), where the caller dropped the returns, are
+    unknown too: no evidence either way (a pallet 7 m off has its back row there)."""
     P, K = hit.shape
     B = K // 2
+    if math.isfinite(max_range) and P:
+        far = (np.hypot(qx, qy) > max_range - radius).reshape(P, K)
+        hit = hit | far
     face, k = np.nonzero(~hit[:, :B])
     at = face * K + k                                       # in the probes' flat order
     empty = [0.0] * P

@@ -57,6 +57,24 @@ def test_a_row_with_nothing_behind_scores_below_half(detector, where):
         assert score(det, row) < 0.5, (where, seed)
         assert score(plain, row) > score(det, row) + 0.1, (where, seed)
 
+
+@pytest.mark.parametrize("where", [(7.0, 0, 0), (7.5, 0, 0), (7.0, 15, 0), (7.5, 0, 20)])
+def test_a_far_pallet_is_not_charged_for_rows_beyond_max_range(detector, where):
+    """A pallet 7-7.5 m off has its back row near or beyond `max_range` (8 m), where the
+    detector drops the returns: those places are unknown, not seen empty. Charging them
+    (`no_inner`) lost these pallets, which the detector finds with the costs at 0."""
+    from pallet_bench.sim.world import World
+
+    spec, det = detector
+    pose = face_pose(*where)
+    for seed in (0, 1):
+        world = World()
+        world.add_wall((10.0, -6.0), (10.0, 6.0))
+        world.add_pallet(pose)
+        found = [d for d in det.detect(scan_of(world, seed=seed))
+                 if d.score >= spec.default_threshold and np.hypot(d.x - pose[0], d.y - pose[1]) < 0.3]
+        assert found, (spec.name, where, seed)
+
 # measured on POSES: lines finds 10/10 within 0.7 cm and 1.1 deg; icp 10/10 within 3.2 cm and 1.6 deg
 RECALL = {"lines": 0.9, "icp": 0.9}
 

@@ -64,9 +64,11 @@ class FrcnnDetector:
             self.torch.set_num_threads(config.threads)
         self._warned: set[str] = set()
         self._pose_source = None
-        # every face hypothesis, inner rows and rows with nothing behind included: which of
-        # them is a pallet is this detector's call (its networks, then `ahead_veto`), not
-        # the classical reporting rule or the classical costs of the pallet behind the face
+        # every face hypothesis, inner rows and (for `lines`) rows with nothing behind
+        # included: which of them is a pallet is this detector's call (its networks, then
+        # its two checks), not the classical reporting rule or costs. (`pose=icp` keeps
+        # icp's own costs of the pallet behind the face, part of its score since the
+        # seventh stop; it was measured that way.)
         if config.pose == "lines":
             from pallet_bench_lines.detector import LinesConfig, LinesDetector
 

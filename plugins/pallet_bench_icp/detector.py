@@ -577,7 +577,8 @@ class ICPDetector:
         behind = (slice(None), slice(B, None))
         empty, no_inner = behind_costs(hit[behind], qx.reshape(hit.shape)[behind].ravel(),
                                        qy.reshape(hit.shape)[behind].ravel(), beams.ranges, beams.angle_min,
-                                       beams.inc, beams.full_circle, self.config.ahead_radius)
+                                       beams.inc, beams.full_circle, self.config.ahead_radius,
+                                       self.config.max_range)
         return ahead, empty, no_inner
 
     def _probe_hits(self, beams: _Beams, c: np.ndarray, d: np.ndarray, offsets: tuple[np.ndarray, np.ndarray]):

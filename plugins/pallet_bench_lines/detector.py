@@ -237,7 +237,8 @@ class LinesDetector:
             # and behind it: a pallet's inner blocks, seen beside or through the face
             hit, qx, qy = probe_hits(by_x, c[live], d[live], _behind_offsets(model), cfg.ahead_radius)
             feats[live, INNER_EMPTY], feats[live, NO_INNER] = behind_costs(
-                hit, qx, qy, beams.ranges, beams.angle_min, beams.inc, beams.full_circle, cfg.ahead_radius)
+                hit, qx, qy, beams.ranges, beams.angle_min, beams.inc, beams.full_circle, cfg.ahead_radius,
+                cfg.max_range)
         if cfg.inner_view:
             # a face with a row of blocks in front of it is an inner row: the pallet's face is
             # that row, so it is reported only where that face could be, seen within
