@@ -334,3 +334,28 @@ def test_lines_keeps_the_face_it_put_a_block_aside_on_pdt(pdt_dir):
 
     assert all(error(on, s) < 0.1 for s in seqs)
     assert sum(error(off, s) > 0.3 for s in seqs) >= 4
+
+
+@pytest.mark.parametrize("where", [(1.5, 0, 0), (2.0, 10, 20), (2.5, -15, -30)])
+def test_lines_costs_behind_the_face_read_the_inner_row_first(where):
+    """`lines`' own `inner_empty` and `no_inner` on its refined face: 0 and 0 for a EUR
+    pallet and for a face with only its inner row behind it (the back row missing: the
+    inner row is what `inner_empty` reads); a bare row of three blocks gets both."""
+    from pallet_bench.pallet import block_rectangles, pallet_body_frame
+    from pallet_bench.sim.world import rectangle_segments
+    from detector_scenes import front_row_only
+    from pallet_bench_lines.detector import INNER_EMPTY, NO_INNER
+
+    _, det = load_detector("lines")
+    cfg = det.config
+    pose = face_pose(*where)
+    two_rows = room()
+    two_rows._add("rows", rectangle_segments(block_rectangles()[:6], pallet_body_frame(pose)))
+    for world, want_empty, want_none in ((pallet_scene(pose), 0, 0), (two_rows, 0, 0), (front_row_only(pose), 1, 1)):
+        with np.errstate(all="ignore"):
+            beams = _Beams(scan_of(world, seed=0), cfg.max_range).cluster(cfg.jump_min, cfg.jump_ratio)
+            c, d, feats, ok = det._candidates(beams, FACE_800)
+        near = np.flatnonzero(np.hypot(c[:, 0] - pose[0], c[:, 1] - pose[1]) < 0.05)
+        assert near.size, where
+        f = feats[near[0]]
+        assert (f[INNER_EMPTY] >= 1) == bool(want_empty) and f[NO_INNER] == want_none, (where, f)
