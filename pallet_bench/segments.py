@@ -661,6 +661,17 @@ def block_centres(model: FaceModel) -> np.ndarray:
     return centres
 
 
+@functools.lru_cache(maxsize=16)
+def behind_offsets(model: FaceModel) -> tuple[np.ndarray, np.ndarray]:
+    """`probe_hits`' offsets of the places one and two rows behind a face's blocks (the
+    inner row first), as `behind_costs` takes them (read-only: shared between calls)."""
+    centres = block_centres(model)
+    along = np.tile(centres, 2)
+    towards = np.repeat([-model.row_spacing, -2 * model.row_spacing], len(centres))
+    along.flags.writeable = towards.flags.writeable = False
+    return along, towards
+
+
 def front_view_deg(c: np.ndarray, d: np.ndarray, spacing: float) -> np.ndarray:
     """View angles (K,) in degrees (between the ray to the centre and the face normal) of
     the faces `spacing` in front of K faces (centres c (K, 2), unit directions d (K, 2)),

@@ -380,10 +380,9 @@ def test_behind_costs_do_not_depend_on_the_sign_of_the_face_direction():
     behind a face and both costs of `behind_costs` are the same for d and -d (lines' and
     icp's proposals happen to give one sign; frcnn's faces come from a yaw): a bare row is
     charged, the pallet is not, either way."""
-    from pallet_bench.segments import behind_costs, block_centres, probe_hits, sort_by_x
+    from pallet_bench.segments import behind_costs, behind_offsets, probe_hits, sort_by_x
 
-    centres = block_centres(FACE_800)
-    offsets = (np.tile(centres, 2), np.repeat([-FACE_800.row_spacing, -2 * FACE_800.row_spacing], len(centres)))
+    offsets = behind_offsets(FACE_800)
     for where in ((1.5, 0, 0), (2.0, 10, 20), (2.5, -15, -30)):
         pose = face_pose(*where)
         c, d = true_face(pose)

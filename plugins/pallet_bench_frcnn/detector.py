@@ -11,7 +11,8 @@ from pallet_bench.detection import Detection
 from pallet_bench.errors import require
 from pallet_bench.pallet import FACE_800
 from pallet_bench.scan import Scan
-from pallet_bench.segments import behind_costs, block_centres, inner_row_cost, is_full_circle, probe_hits, sort_by_x
+from pallet_bench.segments import (behind_costs, behind_offsets, inner_row_cost, is_full_circle, probe_hits,
+                                   sort_by_x)
 
 from . import weights as wfile
 from .config import Arch, FrcnnConfig
@@ -129,30 +130,34 @@ class FrcnnDetector:
             return self.torch.softmax(self.fine(x), 1)[:, 1].numpy().astype(np.float64)
 
     @staticmethod
-    def _inner_rows(points: np.ndarray, faces) -> np.ndarray:
-        """(K,) True where a fitted face has a row of blocks in front of two or more of its
-        blocks (`segments.inner_row_cost`, the classical detectors' `ahead` feature)."""
-        out = np.zeros(len(faces), bool)
+    def _fitted(faces) -> tuple[list[int], np.ndarray, np.ndarray]:
+        """Which faces have a fitted pose with a yaw, their centres (F, 2) and unit
+        directions along them (F, 2): what both geometric checks probe from."""
         fitted = [k for k, f in enumerate(faces) if f is not None and f[2] is not None]
+        pose = np.array([faces[k][:3] for k in fitted], np.float64).reshape(-1, 3)
+        return fitted, pose[:, :2], np.stack([-np.sin(pose[:, 2]), np.cos(pose[:, 2])], axis=1)
+
+    @staticmethod
+    def _inner_rows(points: np.ndarray, faces, by_x=None) -> np.ndarray:
+        """(K,) True where a fitted face has a row of blocks in front of two or more of its
+        blocks (`segments.inner_row_cost`, the classical detectors' `ahead` feature).
+        `by_x`: `sort_by_x(points)`, where the caller has it."""
+        out = np.zeros(len(faces), bool)
+        fitted, c, along = FrcnnDetector._fitted(faces)
         if fitted and len(points):
-            pose = np.array([faces[k][:3] for k in fitted], np.float64)
-            along = np.stack([-np.sin(pose[:, 2]), np.cos(pose[:, 2])], axis=1)
-            out[fitted] = inner_row_cost(points, pose[:, :2], along, FACE_800) > 0
+            out[fitted] = inner_row_cost(points, c, along, FACE_800, AHEAD_RADIUS, by_x) > 0
         return out
 
     @staticmethod
-    def _nothing_behind(scan: Scan, points: np.ndarray, faces) -> np.ndarray:
+    def _nothing_behind(scan: Scan, points: np.ndarray, faces, by_x=None) -> np.ndarray:
         """(K,) True where a fitted face lacks the pallet behind it: an inner row's place
         seen empty, or no return at any place of the inner and back rows
         (`segments.behind_costs`, the classical detectors' costs)."""
         out = np.zeros(len(faces), bool)
-        fitted = [k for k, f in enumerate(faces) if f is not None and f[2] is not None]
+        fitted, c, along = FrcnnDetector._fitted(faces)
         if fitted and len(points):
-            pose = np.array([faces[k][:3] for k in fitted], np.float64)
-            along = np.stack([-np.sin(pose[:, 2]), np.cos(pose[:, 2])], axis=1)
-            centres = block_centres(FACE_800)
-            offsets = (np.tile(centres, 2), np.repeat([-FACE_800.row_spacing, -2 * FACE_800.row_spacing], len(centres)))
-            hit, qx, qy = probe_hits(sort_by_x(points), pose[:, :2], along, offsets, AHEAD_RADIUS)
+            hit, qx, qy = probe_hits(sort_by_x(points) if by_x is None else by_x, c, along,
+                                     behind_offsets(FACE_800), AHEAD_RADIUS)
             empty, none = behind_costs(hit, qx, qy, scan.ranges.astype(np.float64), scan.angle_min,
                                        scan.angle_increment, is_full_circle(scan), AHEAD_RADIUS)
             out[fitted] = (empty > 0) | (none > 0)
@@ -197,10 +202,12 @@ class FrcnnDetector:
             fitted = [k for k, f in enumerate(faces) if f is not None]
             scores = scores.copy()
             scores[fitted] = self.fine_scores(points, [faces[k] for k in fitted])
+        # both checks probe the same points: sorted once
+        by_x = sort_by_x(points) if len(points) and (self.config.ahead_veto or self.config.behind_veto) else None
         if self.config.ahead_veto:
-            scores = scores * ~self._inner_rows(points, faces)
+            scores = scores * ~self._inner_rows(points, faces, by_x)
         if self.config.behind_veto:
-            scores = scores * np.where(self._nothing_behind(scan, points, faces), self.config.behind_scale, 1.0)
+            scores = scores * np.where(self._nothing_behind(scan, points, faces, by_x), self.config.behind_scale, 1.0)
         t4 = time.perf_counter()
         out = []
         for box, s, face in zip(boxes, scores, faces):

@@ -42,6 +42,7 @@ from pallet_bench.scan import Scan
 from pallet_bench.segments import (
     beam_offsets,
     behind_costs,
+    behind_offsets,
     block_centres,
     block_pair_proposals,
     blocks_ahead,
@@ -235,7 +236,7 @@ class LinesDetector:
                                             cfg.ahead_radius, by_x)
         if cfg.w_inner_empty or cfg.w_no_inner:
             # and behind it: a pallet's inner blocks, seen beside or through the face
-            hit, qx, qy = probe_hits(by_x, c[live], d[live], _behind_offsets(model), cfg.ahead_radius)
+            hit, qx, qy = probe_hits(by_x, c[live], d[live], behind_offsets(model), cfg.ahead_radius)
             feats[live, INNER_EMPTY], feats[live, NO_INNER] = behind_costs(
                 hit, qx, qy, beams.ranges, beams.angle_min, beams.inc, beams.full_circle, cfg.ahead_radius,
                 cfg.max_range)
@@ -497,14 +498,6 @@ _RATIO_SIGN = np.array([[-1.0], [-1.0], [1.0], [1.0], [1.0]])   # block, open: 1
 _RATIO_BASE = np.array([[1.0], [1.0], [0.0], [0.0], [0.0]])
 AHEAD = FEATURES.index("ahead")
 INNER_EMPTY, NO_INNER = FEATURES.index("inner_empty"), FEATURES.index("no_inner")
-
-
-@functools.lru_cache(maxsize=16)
-def _behind_offsets(model: FaceModel) -> tuple[np.ndarray, np.ndarray]:
-    """`segments.probe_hits`' offsets of the places one and two rows behind a face's blocks
-    (the inner row first), as `segments.behind_costs` takes them."""
-    centres = block_centres(model)
-    return np.tile(centres, 2), np.repeat([-model.row_spacing, -2 * model.row_spacing], len(centres))
 COS_5_DEG = float(np.cos(np.radians(5)))     # twins one block aside: within 5 deg
 
 
