@@ -231,15 +231,15 @@ class LinesDetector:
         feats[live, WIDTHS] = self._widths(beams, model, c, d, live)
         # and so does the look ahead of the face: a row of blocks in front of it (one stray
         # return ahead of one block is chance, clutter; two or more make a row)
-        by_x = sort_by_x(beams.valid_xy)
-        feats[live, AHEAD] = inner_row_cost(beams.valid_xy, c[live], d[live], model,
-                                            cfg.ahead_radius, by_x)
-        if cfg.w_inner_empty or cfg.w_no_inner:
-            # and behind it: a pallet's inner blocks, seen beside or through the face
-            hit, qx, qy = probe_hits(by_x, c[live], d[live], behind_offsets(model), cfg.ahead_radius)
-            feats[live, INNER_EMPTY], feats[live, NO_INNER] = behind_costs(
-                hit, qx, qy, beams.ranges, beams.angle_min, beams.inc, beams.full_circle, cfg.ahead_radius,
-                cfg.max_range)
+        if len(live):
+            feats[live, AHEAD] = inner_row_cost(beams.valid_xy, c[live], d[live], model,
+                                                cfg.ahead_radius, beams.by_x)
+            if cfg.w_inner_empty or cfg.w_no_inner:
+                # and behind it: a pallet's inner blocks, seen beside or through the face
+                hit, qx, qy = probe_hits(beams.by_x, c[live], d[live], behind_offsets(model), cfg.ahead_radius)
+                feats[live, INNER_EMPTY], feats[live, NO_INNER] = behind_costs(
+                    hit, qx, qy, beams.ranges, beams.angle_min, beams.inc, beams.full_circle, cfg.ahead_radius,
+                    cfg.max_range)
         if cfg.inner_view:
             # a face with a row of blocks in front of it is an inner row: the pallet's face is
             # that row, so it is reported only where that face could be, seen within
@@ -469,7 +469,7 @@ class LinesDetector:
             return c, d
         # a negative spacing moves blocks_ahead's probes away from the sensor: the row behind
         support = blocks_ahead(beams.valid_xy, c, d, centres, -model.row_spacing,
-                               self.config.ahead_radius)
+                               self.config.ahead_radius, beams.by_x)
         c2, d2 = c.copy(), d.copy()
         for i in rows.tolist():
             js = np.flatnonzero(twin[i])
@@ -740,6 +740,11 @@ class _Beams:
     def valid_xy(self) -> np.ndarray:
         """The points of the beams with a return (M, 2): once per scan, for every face model."""
         return self.xy[np.isfinite(self.ranges)]
+
+    @functools.cached_property
+    def by_x(self) -> tuple[np.ndarray, np.ndarray]:
+        """`segments.sort_by_x(valid_xy)`: once per scan, for every probe around a face."""
+        return sort_by_x(self.valid_xy)
 
     def cluster(self, jump_min: float, jump_ratio: float) -> "_Beams":
         """The breakpoint clusters' extents (first to last point), point counts and points
