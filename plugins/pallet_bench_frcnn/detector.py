@@ -16,6 +16,7 @@ from pallet_bench.segments import (behind_costs, behind_offsets, inner_row_cost,
 
 from . import weights as wfile
 from .config import Arch, FrcnnConfig
+from .image import frame_image
 from .pose import fit_face, in_box, points_in_box
 
 AHEAD_RADIUS = 0.06   # a return this close to a block's place counts (`segments.inner_row_cost`'s default)
@@ -27,7 +28,7 @@ def build_networks(arch: Arch):
     from .classifier import build_classifier
     from .region_net import build_region_network
 
-    return build_region_network(arch), build_classifier(arch.classifier, arch.crop, arch.members)
+    return build_region_network(arch), build_classifier(arch.classifier, arch.crop, arch.members, arch.channels)
 
 
 class FrcnnDetector:
@@ -103,8 +104,7 @@ class FrcnnDetector:
                                      f"{r[1]:.2f} m the weights were trained for")
 
     def bitmap(self, points: np.ndarray):
-        img = self.grid.render(points, value=1, dtype=np.float32)
-        return self.torch.from_numpy(img)[None]
+        return self.torch.from_numpy(frame_image(points, self.arch))
 
     def regions(self, img):
         """(boxes (K, 4) pixels, classifier scores (K,)) of the region network's regions in bitmap `img`."""
