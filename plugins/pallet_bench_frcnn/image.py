@@ -59,7 +59,7 @@ def free_space(points: np.ndarray, grid: Grid, origin=(0.0, 0.0)) -> np.ndarray:
     if len(lit) > 1:
         j = np.where(np.arange(N_BINS) - lit[j - 1] <= lit[j] - np.arange(N_BINS), j - 1, j)
     near = lit[j]
-    filled = np.where(np.abs(near - np.arange(N_BINS)) <= RAY_GAP_BINS, reach[near], -np.inf)   # -inf: unknown
+    filled = np.where(np.abs(near - np.arange(N_BINS)) <= RAY_GAP_BINS, reach[near], np.inf)
     bins, dist = _pixel_polar(grid, (float(origin[0]), float(origin[1])))
     margin = 1.0 / min(grid.rx, grid.cy)   # one pixel, in metres
     return (dist < filled[bins] - margin).astype(np.float32).reshape(grid.shape)
