@@ -71,7 +71,7 @@ def test_training_image_box_covers_the_face_points():
     arch = ARCHS["fast"]
     face = FACES[1]
     scan = pallet_scan(face, clutter=False)
-    img, boxes = training_image(scan.points(), np.array([face]), arch, None)
+    img, boxes = training_image(scan.points(), np.array([face]), arch.grid_obj, arch.box_margin_m, None)
     assert boxes.shape == (1, 4)
     front = points_in_box(scan.points(), arch.grid_obj, boxes[0], pad_px=0)
     assert len(front) >= 10

@@ -10,12 +10,9 @@ from pallet_bench.pallet import wrap_angle
 from pallet_bench.raster import Grid
 
 from .anchors import face_box
-from .config import Arch
-from .image import frame_image
 
 
 def augment_points(points: np.ndarray, faces: np.ndarray, rng: np.random.Generator):
-    """(points, faces, where the sensor now is) after a random mirror, turn, shift, dropout and noise."""
     p, f = points.copy(), faces.copy()
     if rng.random() < 0.5:                          # mirror left/right
         p[:, 1] *= -1
@@ -32,7 +29,7 @@ def augment_points(points: np.ndarray, faces: np.ndarray, rng: np.random.Generat
         keep = rng.random(len(p)) > rng.uniform(0.0, 0.15)   # dropout
         p = p[keep]
         p = p + rng.normal(0.0, 0.005, p.shape)
-    return p, f, shift
+    return p, f
 
 
 def boxes_for(faces: np.ndarray, grid: Grid, margin_m: float) -> np.ndarray:
@@ -48,23 +45,23 @@ def boxes_for(faces: np.ndarray, grid: Grid, margin_m: float) -> np.ndarray:
 
 
 def rot90(img: np.ndarray, boxes: np.ndarray, k: int):
-    """np.rot90 of a square image (C, H, W) by k quarter turns (counter-clockwise) and its boxes."""
-    n = img.shape[-1]
+    """np.rot90 of a square image by k quarter turns (counter-clockwise) and its boxes."""
+    n = img.shape[1]
     b = boxes.copy()
     for _ in range(k % 4):
-        img = np.rot90(img, axes=(-2, -1))
+        img = np.rot90(img)
         x0, y0, x1, y1 = b[:, 0].copy(), b[:, 1].copy(), b[:, 2].copy(), b[:, 3].copy()
         b = np.stack([y0, n - 1 - x1, y1, n - 1 - x0], axis=1)
     return np.ascontiguousarray(img), b
 
 
-def training_image(points, faces, arch: Arch, rng: np.random.Generator | None, rotate: bool = True):
-    """(image float32 (C, H, W), boxes (K, 4)) of one frame, augmented when rng is given."""
-    grid, origin = arch.grid_obj, (0.0, 0.0)
+def training_image(points, faces, grid: Grid, margin_m: float, rng: np.random.Generator | None,
+                   rotate: bool = True):
+    """(bitmap float32 (H, W), boxes (K, 4)) of one frame, augmented when rng is given."""
     if rng is not None:
-        points, faces, origin = augment_points(points, faces, rng)
-    img = frame_image(points, arch, origin)
-    boxes = boxes_for(faces, grid, arch.box_margin_m)
+        points, faces = augment_points(points, faces, rng)
+    img = grid.render(points, value=1, dtype=np.float32)
+    boxes = boxes_for(faces, grid, margin_m)
     if rng is not None and rotate and grid.height == grid.width and rng.random() < 0.3:
         img, boxes = rot90(img, boxes, int(rng.choice([1, 3])))
     return img, boxes

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 
-def build_backbone(kind: str, channels: int = 1):
+def build_backbone(kind: str):
     from torch import nn
 
     if kind in ("paper", "paper32"):
@@ -15,14 +15,14 @@ def build_backbone(kind: str, channels: int = 1):
         head = [nn.MaxPool2d(8, stride=8)] if kind == "paper32" else []
         body = nn.Sequential(
             *head,
-            nn.Conv2d(channels, 40, 3, padding=1), nn.ReLU(inplace=True),
+            nn.Conv2d(1, 40, 3, padding=1), nn.ReLU(inplace=True),
             nn.Conv2d(40, 40, 3, padding=1), nn.ReLU(inplace=True),
             nn.MaxPool2d(3, stride=1, padding=1))
         body.out_channels = 40
     elif kind == "tiny":
         # Stride 4 on a 128 px bitmap: a 32 x 32 map, a few MFLOPs per frame.
         body = nn.Sequential(
-            nn.Conv2d(channels, 16, 3, stride=2, padding=1), nn.ReLU(inplace=True),
+            nn.Conv2d(1, 16, 3, stride=2, padding=1), nn.ReLU(inplace=True),
             nn.Conv2d(16, 32, 3, stride=2, padding=1), nn.ReLU(inplace=True),
             nn.Conv2d(32, 32, 3, padding=1), nn.ReLU(inplace=True))
         body.out_channels = 32

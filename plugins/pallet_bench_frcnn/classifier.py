@@ -3,25 +3,25 @@ and the crop that turns a region box into that image."""
 from __future__ import annotations
 
 
-def build_classifier(kind: str, crop: int, members: int = 1, channels: int = 1):
+def build_classifier(kind: str, crop: int, members: int = 1):
     """The classifier network; with `members` > 1 that many of it, averaged (MeanOfMembers)."""
     from torch import nn
 
     if members > 1:
         from .members import MeanOfMembers
 
-        return MeanOfMembers([build_classifier(kind, crop, channels=channels) for _ in range(members)])
+        return MeanOfMembers([build_classifier(kind, crop) for _ in range(members)])
 
     if kind == "paper":
         # Mohamed et al.: one 20x20 conv layer of depth 25, 5x5 max-pool stride 2, FC, softmax.
         side = ((crop - 20 + 1) - 5) // 2 + 1
         return nn.Sequential(
-            nn.Conv2d(channels, 25, 20), nn.ReLU(inplace=True), nn.MaxPool2d(5, stride=2),
+            nn.Conv2d(1, 25, 20), nn.ReLU(inplace=True), nn.MaxPool2d(5, stride=2),
             nn.Flatten(), nn.Linear(25 * side * side, 2))
     if kind == "tiny":
         # Runs on <= 5 regions a frame, so it can afford more filters than the backbone.
         return nn.Sequential(
-            nn.Conv2d(channels, 16, 3, padding=1), nn.ReLU(inplace=True), nn.MaxPool2d(2),
+            nn.Conv2d(1, 16, 3, padding=1), nn.ReLU(inplace=True), nn.MaxPool2d(2),
             nn.Conv2d(16, 32, 3, padding=1), nn.ReLU(inplace=True), nn.MaxPool2d(2),
             nn.Conv2d(32, 32, 3, padding=1), nn.ReLU(inplace=True), nn.MaxPool2d(2),
             nn.Flatten(), nn.Linear(32 * (crop // 8) ** 2, 64), nn.ReLU(inplace=True), nn.Linear(64, 2))
@@ -39,10 +39,10 @@ def context_boxes(boxes, scale: float = 1.4):
 
 
 def crop_regions(image, boxes, crop: int):
-    """image (C, H, W) float, boxes (K, 4) pixels -> (K, C, crop, crop) region images."""
+    """image (1, H, W) float, boxes (K, 4) pixels -> (K, 1, crop, crop) region images."""
     from torchvision.ops import roi_align
 
     if boxes.shape[0] == 0:
-        return image.new_zeros((0, image.shape[0], crop, crop))
+        return image.new_zeros((0, 1, crop, crop))
     sq = context_boxes(boxes)
     return roi_align(image[None], [sq], output_size=crop, spatial_scale=1.0, sampling_ratio=2, aligned=True)

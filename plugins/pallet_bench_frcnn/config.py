@@ -79,17 +79,11 @@ class Arch:
     max_regions: int = 5
     fine: str = ""                  # "" | "fine1": the 1 cm face-frame stage that rescores regions (fine.py)
     members: int = 1                # classifiers averaged (members.py), from `retrain --members`
-    free_space: bool = False        # a second input channel: the pixels the beams passed through (image.py)
 
     def __post_init__(self):
         # bool is an int to Python: a JSON `true` would otherwise load as one member
         if not isinstance(self.members, int) or isinstance(self.members, bool) or not 1 <= self.members <= MAX_MEMBERS:
             raise ValueError(f"members must be a whole number from 1 to {MAX_MEMBERS}, not {self.members!r}")
-
-    @property
-    def channels(self) -> int:
-        """Input channels of both networks: occupancy, and free space where the arch has it."""
-        return 2 if self.free_space else 1
 
     @property
     def grid_obj(self) -> Grid:

@@ -33,8 +33,8 @@ def jitter(boxes: np.ndarray, rng, n: int, amount: float = 0.12) -> np.ndarray:
 
 
 def random_boxes(img: np.ndarray, gt: np.ndarray, arch: Arch, rng, n: int) -> np.ndarray:
-    """Anchor-sized boxes centred on occupied pixels (channel 0 of img (C, H, W)), away from the faces."""
-    rows, cols = np.nonzero(img[0])
+    """Anchor-sized boxes centred on occupied pixels, away from the faces."""
+    rows, cols = np.nonzero(img)
     if rows.size == 0 or n == 0:
         return np.zeros((0, 4), np.float32)
     sizes, ratios = fitted_anchors(arch.grid_obj, arch.box_margin_m)
@@ -86,8 +86,8 @@ def build_crop_set(frames, arch: Arch, seed: int, region=None, augmented_copies:
     try:
         for fi, fr in enumerate(frames):
             for copy in range(1 + augmented_copies):
-                img, gt = training_image(fr.points, fr.faces, arch, rng if copy else None)
-                t = torch.from_numpy(img)
+                img, gt = training_image(fr.points, fr.faces, grid, arch.box_margin_m, rng if copy else None)
+                t = torch.from_numpy(img)[None]
                 props = None
                 if region is not None:
                     with torch.inference_mode():

@@ -27,7 +27,6 @@ from pallet_bench.detection import make_config, parse_settings
 from pallet_bench.errors import require
 
 from .config import FrcnnConfig
-from .image import frame_image
 
 
 def _frame_regions(region, frames, arch):
@@ -40,7 +39,7 @@ def _frame_regions(region, frames, arch):
     region.eval()
     with torch.inference_mode():
         for fr in frames:
-            img = torch.from_numpy(frame_image(fr.points, arch))
+            img = torch.from_numpy(arch.grid_obj.render(fr.points, 1, np.float32))[None]
             boxes = region([img])[0]["boxes"]
             out.append(crop_regions(img, boxes, arch.crop).half())
     return out
@@ -77,7 +76,7 @@ def main(args) -> int:
     idx_of = [np.flatnonzero(frame_fold == k) for k in range(args.folds)]
     # One tensor of every frame's run-time regions and their owner, so a fold's frame test is one forward pass.
     owner = np.concatenate([[i] * len(r) for i, r in enumerate(regions)]).astype(np.int64)
-    region_x = torch.cat(regions) if regions else torch.zeros((0, arch.channels, arch.crop, arch.crop))
+    region_x = torch.cat(regions) if regions else torch.zeros((0, 1, arch.crop, arch.crop))
 
     def held_out(clf, k):
         """(region accuracy, frame accuracy) of fold k's held-out images and frames."""
@@ -98,7 +97,7 @@ def main(args) -> int:
         task = bar.add_task(f"{args.folds}-fold cross-validation", total=args.folds, loss="-")
         for k in range(args.folds):
             seed_everything(args.seed + k)
-            clf = build_classifier(arch.classifier, arch.crop, channels=arch.channels)
+            clf = build_classifier(arch.classifier, arch.crop)
             opt = make_optimizer(clf.parameters(), 2e-3)
             train_sel = torch.from_numpy(in_fold != k)
             xs, ys = xs_all[train_sel], ys_all[train_sel]

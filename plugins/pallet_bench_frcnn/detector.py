@@ -16,7 +16,6 @@ from pallet_bench.segments import (behind_costs, behind_offsets, inner_row_cost,
 
 from . import weights as wfile
 from .config import Arch, FrcnnConfig
-from .image import frame_image
 from .pose import fit_face, in_box, points_in_box
 
 AHEAD_RADIUS = 0.06   # a return this close to a block's place counts (`segments.inner_row_cost`'s default)
@@ -28,7 +27,7 @@ def build_networks(arch: Arch):
     from .classifier import build_classifier
     from .region_net import build_region_network
 
-    return build_region_network(arch), build_classifier(arch.classifier, arch.crop, arch.members, arch.channels)
+    return build_region_network(arch), build_classifier(arch.classifier, arch.crop, arch.members)
 
 
 class FrcnnDetector:
@@ -104,7 +103,8 @@ class FrcnnDetector:
                                      f"{r[1]:.2f} m the weights were trained for")
 
     def bitmap(self, points: np.ndarray):
-        return self.torch.from_numpy(frame_image(points, self.arch))
+        img = self.grid.render(points, value=1, dtype=np.float32)
+        return self.torch.from_numpy(img)[None]
 
     def regions(self, img):
         """(boxes (K, 4) pixels, classifier scores (K,)) of the region network's regions in bitmap `img`."""

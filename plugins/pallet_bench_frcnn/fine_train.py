@@ -54,7 +54,7 @@ def mine(det, frames, seed: int, copies: int, jitter_pos: int = 1, n_regions: in
     try:
         for fr in frames:
             for copy in range(1 + copies):
-                pts, truth = (fr.points, fr.faces) if copy == 0 else augment_points(fr.points, fr.faces, rng)[:2]
+                pts, truth = (fr.points, fr.faces) if copy == 0 else augment_points(fr.points, fr.faces, rng)
                 boxes, _ = det.regions(det.bitmap(pts))
                 faces, labels = [], []
                 for box in boxes:

@@ -18,13 +18,13 @@ def build_region_network(arch: Arch):
     from torchvision.models.detection import FasterRCNN
 
     grid = arch.grid_obj
-    backbone = build_backbone(arch.backbone, arch.channels)
+    backbone = build_backbone(arch.backbone)
     anchors = anchor_generator(grid, arch.box_margin_m)
     size = max(grid.height, grid.width)
     model = FasterRCNN(
         backbone, num_classes=None,
         min_size=min(grid.height, grid.width), max_size=size,
-        image_mean=[0.0] * arch.channels, image_std=[1.0] * arch.channels,   # the bitmap is already 0/1
+        image_mean=[0.0], image_std=[1.0],   # the bitmap is already 0/1
         rpn_anchor_generator=anchors,
         rpn_head=build_rpn_head(backbone.out_channels, anchors.num_anchors_per_location()[0]),
         rpn_pre_nms_top_n_train=arch.rpn_pre_nms_train, rpn_post_nms_top_n_train=arch.rpn_post_nms_train,

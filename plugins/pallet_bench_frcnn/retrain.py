@@ -28,7 +28,6 @@ from pathlib import Path
 import numpy as np
 
 from .config import MAX_MEMBERS
-from .image import frame_image
 
 _PDT_FILE = re.compile(r"Class([12])/Scan(\d+)$")
 
@@ -68,11 +67,8 @@ def augment_crops(x, g):
     x[k3] = x[k3].rot90(3, (-2, -1))
     keep = torch.rand(x.shape, generator=g) >= torch.rand(n, 1, 1, 1, generator=g) * 0.25
     x = x * keep
-    stray = torch.rand(x[:, :1].shape, generator=g) < 0.004   # returns: occupancy only
-    x[:, :1] = torch.where(stray, torch.ones_like(x[:, :1]), x[:, :1])
-    if x.shape[1] > 1:   # a stray return is not seen through
-        x[:, 1:] = x[:, 1:] * ~stray
-    return x
+    stray = torch.rand(x.shape, generator=g) < 0.004
+    return torch.where(stray, torch.ones_like(x), x)
 
 
 def frame_scores(region, frames, arch):
@@ -85,12 +81,12 @@ def frame_scores(region, frames, arch):
     region.eval()
     with torch.inference_mode():
         for i, fr in enumerate(frames):
-            img = torch.from_numpy(frame_image(fr.points, arch))
+            img = torch.from_numpy(arch.grid_obj.render(fr.points, value=1, dtype=np.float32))[None]
             boxes = region([img])[0]["boxes"]
             crops.append(crop_regions(img, boxes, arch.crop))
             owner += [i] * boxes.shape[0]
     if not crops:
-        return torch.zeros((0, arch.channels, arch.crop, arch.crop)), np.zeros(0, np.int64)
+        return torch.zeros((0, 1, arch.crop, arch.crop)), np.zeros(0, np.int64)
     return torch.cat(crops), np.array(owner, np.int64)
 
 
@@ -129,7 +125,7 @@ def train_classifiers(arch, xs, ys, validate, *, seed: int, epochs: int, members
             # generator) trains the same members. A single classifier keeps the generator as
             # mining left it: that is how the shipped single-classifier weights were made.
             torch.manual_seed(seed + k)
-        nets.append(build_classifier(arch.classifier, arch.crop, channels=arch.channels))
+        nets.append(build_classifier(arch.classifier, arch.crop))
         opts.append(torch.optim.AdamW(nets[-1].parameters(), lr=2e-3, weight_decay=weight_decay))
         gens.append(torch.Generator().manual_seed((seed + k) * 1000 + 501))
     clf = nets[0] if members == 1 else MeanOfMembers(nets)

@@ -62,8 +62,8 @@ def region_epoch(region, optim, frames, arch: Arch, seed: int, epoch: int, bar=N
     for start in range(0, len(order), BATCH_REGION):
         imgs, targets = [], []
         for i in order[start:start + BATCH_REGION]:
-            img, boxes = training_image(frames[i].points, frames[i].faces, arch, rng)
-            imgs.append(torch.from_numpy(img))
+            img, boxes = training_image(frames[i].points, frames[i].faces, grid, arch.box_margin_m, rng)
+            imgs.append(torch.from_numpy(img)[None])
             targets.append({"boxes": torch.from_numpy(boxes), "labels": torch.ones(len(boxes), dtype=torch.int64)})
         loss = sum(region(imgs, targets).values())
         optim.zero_grad()
