@@ -33,9 +33,10 @@ from pallet_bench.detection import Detection
 from pallet_bench.errors import require
 from pallet_bench.pallet import BLOCK_DEPTH, FACE_800, PALLET_LENGTH, PALLET_WIDTH, block_rectangles
 from pallet_bench.scan import Scan
-from pallet_bench.segments import (FaceBeams, beam_offsets, beam_terms, behind_costs, block_pair_proposals,
-                                   block_runs, breakpoint_array, face_beams, face_regions, front_view_deg,
-                                   is_full_circle, probe_hits, roll_seam, seen_through, sort_by_x, suppress_faces)
+from pallet_bench.segments import (FaceBeams, beam_offsets, beam_terms, behind_costs, behind_offsets,
+                                   block_pair_proposals, block_runs, breakpoint_array, face_beams, face_regions,
+                                   front_view_deg, is_full_circle, probe_hits, roll_seam, seen_through, sort_by_x,
+                                   suppress_faces)
 
 DEFAULT_THRESHOLD = 0.5
 BEYOND = 0.05            # metres beyond each end of the face that the beam check looks at
@@ -240,8 +241,8 @@ class ICPDetector:
         self._ahead_centres = centres = FACE_800.block_intervals().mean(axis=1)     # `segments.inner_row_cost`'s probes
         spacing = FACE_800.row_spacing
         self._ahead_offsets = (centres, np.full(len(centres), spacing))
-        # the row in front's, the inner row's and the back row's block places
-        self._row_offsets = (np.tile(centres, 3), np.repeat([spacing, -spacing, -2 * spacing], len(centres)))
+        # the row in front's block places, then the inner and back rows' (`segments.behind_costs`' probes)
+        self._row_offsets = tuple(np.concatenate(o) for o in zip(self._ahead_offsets, behind_offsets(FACE_800)))
         self._trig: dict = {}          # the rays of the last scanner geometry seen (not scan state)
 
     def detect(self, scan: Scan) -> list[Detection]:
