@@ -418,3 +418,21 @@ def test_the_bench_scores_with_the_runs_dont_care_faces():
     r = evaluate(OnTheFace(), [seq], 0.5)
     assert r["detection"]["fp"] == 0 and r["detection"]["tp"] == 0
     assert r["classification"]["frames_without"] == 0
+
+
+def test_subnormal_weights_load_as_zero_and_nothing_else_changes(tmp_path):
+    """A few subnormal weights put every product with them on the CPU's slow path (4x
+    slower inference, measured); they are read as 0, every other value as saved."""
+    region, clf = build_networks(ARCHS["fast"])
+    state = {k: v.clone() for k, v in region.state_dict().items()}
+    name = next(k for k, v in state.items() if v.is_floating_point() and v.numel() > 4)
+    tiny = torch.finfo(torch.float32).tiny
+    state[name].view(-1)[:3] = torch.tensor([tiny / 4, -tiny / 1000, tiny])   # two subnormal, one normal
+    path = tmp_path / "w.pt"
+    wfile.save(path, {"arch": ARCHS["fast"].to_meta()}, state, clf.state_dict())
+    got = wfile.load(path)["region"]
+    assert got[name].view(-1)[:3].tolist() == [0.0, 0.0, tiny]
+    for k, v in state.items():
+        if k != name:
+            assert torch.equal(got[k], v), k
+    assert torch.equal(got[name].view(-1)[3:], state[name].view(-1)[3:])

@@ -81,4 +81,19 @@ def load(path) -> dict:
         for name, t in data[key].items():
             if isinstance(t, torch.Tensor) and t.is_floating_point() and not bool(torch.isfinite(t).all()):
                 raise WeightsError(f"{path}: tensor {key}.{name} has non-finite values (a diverged training?)")
+    for key in ("region", "classifier", "fine"):
+        for t in (data.get(key) or {}).values():
+            flush_subnormals(t)
     return data
+
+
+def flush_subnormals(t) -> None:
+    """Set a float tensor's subnormal values (below the dtype's smallest normal number) to 0,
+    in place. A handful of them in a network makes the CPU take its slow path on every
+    product with them: a region network trained on PDT and the simulated suites had 8 of
+    ~77,000 weights subnormal and ran 4x slower (35 vs 8.7 ms a frame). Their value, < 1.2e-38,
+    changes no output."""
+    import torch
+
+    if isinstance(t, torch.Tensor) and t.is_floating_point():
+        t[t.abs() < torch.finfo(t.dtype).tiny] = 0.0
