@@ -436,3 +436,33 @@ def test_subnormal_weights_load_as_zero_and_nothing_else_changes(tmp_path):
         if k != name:
             assert torch.equal(got[k], v), k
     assert torch.equal(got[name].view(-1)[3:], state[name].view(-1)[3:])
+
+
+def test_training_mines_with_a_region_network_free_of_subnormals(monkeypatch):
+    """The region stage's subnormal weights are set to 0 before the classifier's images
+    are mined with it (mining on the slow path took 4x longer, measured)."""
+    import pallet_bench_frcnn.train as tr
+
+    real = tr.region_epoch
+    tiny = torch.finfo(torch.float32).tiny
+
+    def epoch_leaving_a_subnormal(region, *args, **kwargs):
+        loss = real(region, *args, **kwargs)
+        with torch.no_grad():
+            next(region.parameters()).view(-1)[0] = tiny / 8
+        return loss
+
+    import pallet_bench_frcnn.crops as crops
+
+    seen, crops_build = [], crops.build_crop_set
+
+    def mining(frames, arch, seed, region, **kw):   # the smallest non-zero weight it mines with
+        seen.append(min(float(p.detach().abs()[p != 0].min()) for p in region.parameters() if (p != 0).any()))
+        return crops_build(frames, arch, seed, region, **kw)
+
+    monkeypatch.setattr(tr, "region_epoch", epoch_leaving_a_subnormal)
+    monkeypatch.setattr(crops, "build_crop_set", mining)
+    torch.set_num_threads(1)
+    region, _, _ = tr.train(tiny_frames(), ARCHS["fast"], seed=0, epochs=(1, 1), show=False)
+    assert seen and seen[0] >= tiny
+    assert not any(bool(((p.abs() < tiny) & (p != 0)).any()) for p in region.parameters())

@@ -138,6 +138,7 @@ def train(frames, arch: Arch, seed: int, epochs: tuple[int, int], checkpoint: Pa
 
     from .crops import build_crop_set
     from .detector import build_networks
+    from .weights import flush_subnormals
 
     seed_everything(seed)
     region, clf = build_networks(arch)
@@ -173,6 +174,11 @@ def train(frames, arch: Arch, seed: int, epochs: tuple[int, int], checkpoint: Pa
             done["region"] = epoch + 1
             save_checkpoint()
         t_region = time.perf_counter() - t0
+        # a few subnormal weights (seen after 5 epochs on PDT + the sims) put every product
+        # with them, and so the mining below, on the CPU's slow path (`weights.flush_subnormals`)
+        with torch.no_grad():
+            for t in region.state_dict().values():
+                flush_subnormals(t)
         task = bar.add_task("mining region images", total=len(frames), loss="-")
         xs, ys, _, _ = build_crop_set(frames, arch, seed, region, progress=lambda: bar.advance(task))
         for epoch in range(done["classifier"], epochs[1]):
