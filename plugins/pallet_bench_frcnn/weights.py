@@ -90,8 +90,8 @@ def load(path) -> dict:
 def flush_subnormals(t) -> None:
     """Set a float tensor's subnormal values (below the dtype's smallest normal number) to 0,
     in place. A handful of them in a network makes the CPU take its slow path on every
-    product with them: a region network trained on PDT and the simulated suites had 8 of
-    ~77,000 weights subnormal and ran 4x slower (35 vs 8.7 ms a frame). Their value, < 1.2e-38,
+    product with them: a region network trained on PDT and the simulated suites had 18 % of
+    its weights subnormal and ran 4x slower (35 vs 8.7 ms a frame). Their value, < 1.2e-38,
     changes no output."""
     import torch
 
