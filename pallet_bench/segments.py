@@ -293,13 +293,6 @@ def nearest_index(xy: np.ndarray, se: np.ndarray, r: np.ndarray | None = None) -
     return at_min[at_min.searchsorted(start)]
 
 
-def _ranges_concat(start: np.ndarray, stop: np.ndarray) -> np.ndarray:
-    """np.concatenate([np.arange(a, b) for a, b in zip(start, stop)]) without the loop."""
-    count = stop - start
-    end = count.cumsum()                     # where each range ends in the output
-    return np.arange(end[-1] if len(end) else 0) + (start - (end - count)).repeat(count)
-
-
 def is_full_circle(scan) -> bool:
     """The scan's beams go all the way round (a 360 deg scanner): its first and last beams
     are neighbours, and a face may lie across the seam between them."""
@@ -539,22 +532,9 @@ def blocks_ahead(points: np.ndarray, c: np.ndarray, d: np.ndarray, along: np.nda
     `by_x`: `sort_by_x(points)`, where the caller has it."""
     if len(c) == 0 or len(points) == 0:
         return np.zeros(len(c), int)
-    n = d[:, ::-1] * _NEG_X                                         # (-dy, dx)
-    n[np.add.reduce(n * c, axis=1) > 0] *= -1                       # towards the sensor
-    # the probes (P, B), x and y apart (a trailing axis of 2 makes numpy loop in steps of 2)
-    qx = (c[:, :1] + along * d[:, :1] + spacing * n[:, :1]).ravel()
-    qy = (c[:, 1:] + along * d[:, 1:] + spacing * n[:, 1:]).ravel()
-    # each probe is compared only with the points in its strip of x +- radius (any point
-    # will do, so the sort need not be stable)
-    px, py = by_x if by_x is not None else sort_by_x(points)
-    lo = px.searchsorted(qx - radius)
-    hi = px.searchsorted(qx + radius, side="right")
-    idx = _ranges_concat(lo, hi)
-    owner = np.arange(len(qx)).repeat(hi - lo)
-    dx, dy = px[idx] - qx[owner], py[idx] - qy[owner]
-    hit = np.zeros(len(qx), bool)
-    hit[owner[dx * dx + dy * dy < radius * radius]] = True
-    return np.add.reduce(hit.reshape(len(c), -1), axis=1)
+    hit = probe_hits(sort_by_x(points) if by_x is None else by_x, c, d,
+                     (along, np.full(len(along), float(spacing))), radius)[0]
+    return np.add.reduce(hit, axis=1)
 
 
 def probe_hits(by_x: tuple[np.ndarray, np.ndarray], c: np.ndarray, d: np.ndarray,
@@ -563,7 +543,7 @@ def probe_hits(by_x: tuple[np.ndarray, np.ndarray], c: np.ndarray, d: np.ndarray
     the probes' x and y (P * K,). `by_x`: `sort_by_x` of the scan's valid points; faces:
     centres c (P, 2), unit directions d (P, 2) along them; `offsets` (along, towards): each
     probe's place along the face and along its normal towards the sensor (negative: behind
-    the face), (K,) each. (`blocks_ahead`'s probes and test, with every probe's answer.)"""
+    the face), (K,) each. (`blocks_ahead` counts its answers for one row of probes.)"""
     px, py = by_x
     along, towards = offsets
     K = len(along)

@@ -9,7 +9,7 @@ import pytest
 from detector_scenes import face_pose, front_row_only, pallet_scene, room, scan_of, side_on_pallet
 from pallet_bench.pallet import FACE_800, block_rectangles, pallet_body_frame
 from pallet_bench.plugins import load_detector
-from pallet_bench.segments import block_runs
+from pallet_bench.segments import block_runs, seen_through
 from pallet_bench.sim.world import rectangle_segments
 
 pytest.importorskip("open3d")
@@ -277,17 +277,23 @@ def test_inner_costs_see_the_pallet_behind_its_face(detectors, where):
 def test_seen_through_tells_open_space_from_a_hidden_place(detectors):
     """A place behind a block (the beams towards it end in front of it) is not seen
     through; a place in open floor with the wall far behind is; one outside the field of
-    view is not; on a full-circle scan the beams towards a place are taken across the seam."""
+    view is not; on a full-circle scan the beams towards a place are taken across the seam.
+    (`segments.seen_through` on `icp`'s beams, with its radius, as its `behind_costs` calls it.)"""
     from pallet_bench_icp.detector import _Beams
     det = detectors[0]
+
+    def seen_by(beams, qx, qy):
+        return seen_through(beams.ranges, beams.angle_min, beams.inc, beams.full_circle, qx, qy,
+                            det.config.ahead_radius)
+
     w = room()
     w.add_box(1.5, 0.0, 0.2, 0.2, 0.0)
     beams = _Beams(scan_of(w, seed=0), det.config.max_range)
     with np.errstate(all="ignore"):
-        seen = det._seen_through(beams, [2.0, 2.0, 5.5], [0.0, 1.0, -1.5])
+        seen = seen_by(beams, [2.0, 2.0, 5.5], [0.0, 1.0, -1.5])
     assert seen == [False, True, True]
     # behind a 190 deg scanner, on either side: no beam points there
-    assert det._seen_through(beams, [-2.0, -2.0], [0.5, -0.5]) == [False, False]
+    assert seen_by(beams, [-2.0, -2.0], [0.5, -0.5]) == [False, False]
     # a full turn with its seam behind the sensor: the beams towards (-2.5, 0) are the
     # first 7 and the last 6 of the scan (one beam per 0.25 deg): the last 6 and the first
     # ending at 1 m hide the place (7 of 13), the last 6 alone do not
@@ -297,7 +303,7 @@ def test_seen_through_tells_open_space_from_a_hidden_place(detectors):
         ranges[-6:] = 1.0
         ranges[0] = 1.0 if first else 5.0
         circle = SimpleNamespace(ranges=ranges, n=1440, angle_min=-np.pi, inc=np.radians(0.25), full_circle=True)
-        assert det._seen_through(circle, [-2.5], [-1e-9]) == [want], first
+        assert seen_by(circle, [-2.5], [-1e-9]) == [want], first
 
 
 def test_fit_scale_and_accuracy_offset():

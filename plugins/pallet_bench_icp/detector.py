@@ -34,8 +34,8 @@ from pallet_bench.errors import require
 from pallet_bench.pallet import BLOCK_DEPTH, FACE_800, PALLET_LENGTH, PALLET_WIDTH, block_rectangles
 from pallet_bench.scan import Scan
 from pallet_bench.segments import (FaceBeams, beam_offsets, beam_terms, behind_costs, behind_offsets,
-                                   block_pair_proposals, block_runs, breakpoint_array, face_beams, face_regions,
-                                   front_view_deg, is_full_circle, probe_hits, roll_seam, seen_through, sort_by_x,
+                                   block_centres, block_pair_proposals, block_runs, breakpoint_array, face_beams,
+                                   face_regions, front_view_deg, is_full_circle, probe_hits, roll_seam, sort_by_x,
                                    suppress_faces)
 
 DEFAULT_THRESHOLD = 0.5
@@ -238,7 +238,7 @@ class ICPDetector:
         # a block seen obliquely shows its front and one side: up to the block's diagonal
         self._longest = np.hypot((iv[:, 1] - iv[:, 0]).max(), BLOCK_DEPTH) + cfg.block_slack
         self._reach = float(np.hypot(PALLET_LENGTH, PALLET_WIDTH / 2 + cfg.footprint_margin) + 0.1)   # ICP moves a face little
-        self._ahead_centres = centres = FACE_800.block_intervals().mean(axis=1)     # `segments.inner_row_cost`'s probes
+        self._ahead_centres = centres = block_centres(FACE_800)     # `segments.inner_row_cost`'s probes
         spacing = FACE_800.row_spacing
         self._ahead_offsets = (centres, np.full(len(centres), spacing))
         # the row in front's block places, then the inner and back rows' (`segments.behind_costs`' probes)
@@ -587,11 +587,6 @@ class ICPDetector:
         if beams.by_x is None:
             beams.by_x = sort_by_x(beams.pts)
         return probe_hits(beams.by_x, c, d, offsets, self.config.ahead_radius)
-
-    def _seen_through(self, beams: _Beams, qx: list[float], qy: list[float]) -> list[bool]:
-        """`segments.seen_through` of the places (qx[k], qy[k]) in this scan."""
-        return seen_through(beams.ranges, beams.angle_min, beams.inc, beams.full_circle, qx, qy,
-                            self.config.ahead_radius)
 
     def _residual(self, beams, c, d, block_miss, open_miss, front_frac, beyond_on, missing, view, ok):
         cfg = self.config
