@@ -338,15 +338,17 @@ def test_region_pose_is_the_best_lines_face_in_the_box_else_the_fit():
     rc = det_lines.grid.to_pixel(np.array([[3.0, -2.7], [3.5, -2.5]]))      # a stretch of wall only
     on_wall = [rc[:, 1].min(), rc[:, 0].min(), rc[:, 1].max(), rc[:, 0].max()]
     boxes = np.array([on_face, on_wall], np.float64)
-    got = det_lines._poses(scan, points, boxes)
+    got = det_lines._poses(points, boxes, det_lines._hypotheses(scan))
     assert got[0] == (best.x, best.y, best.yaw)
     assert got[1] == fit_face(points_in_box(points, det_lines.grid, boxes[1]))
-    assert det_fit._poses(scan, points, boxes) == [fit_face(points_in_box(points, det_fit.grid, b)) for b in boxes]
+    assert det_fit._hypotheses(scan) == []
+    assert det_fit._poses(points, boxes, []) == [fit_face(points_in_box(points, det_fit.grid, b)) for b in boxes]
     # `pose="icp"`: the same rule with the icp detector's hypotheses
     from pallet_bench_icp.detector import ICPConfig, ICPDetector
 
     best_icp = max(ICPDetector(ICPConfig(inner_view=False)).detect(scan), key=lambda d: d.score)
-    got = spec.make({"pose": "icp"})._poses(scan, points, boxes)
+    det_icp = spec.make({"pose": "icp"})
+    got = det_icp._poses(points, boxes, det_icp._hypotheses(scan))
     assert got[0] == (best_icp.x, best_icp.y, best_icp.yaw)
     assert np.hypot(got[0][0] - face[0], got[0][1] - face[1]) < 0.03
     assert got[1] == fit_face(points_in_box(points, det_lines.grid, boxes[1]))
@@ -354,6 +356,39 @@ def test_region_pose_is_the_best_lines_face_in_the_box_else_the_fit():
         FrcnnConfig(pose="box")
     with pytest.raises(ValueError, match="pose_min_score"):
         FrcnnConfig(pose_min_score=1.5)
+
+
+@pytest.mark.skipif(not wfile.shipped_path("fast").is_file(), reason="shipped fast weights not built yet")
+def test_line_regions_give_the_classifier_a_face_the_region_network_missed(monkeypatch):
+    """`line_regions` (default on): a `lines` hypothesis lying in no region box becomes a
+    region of its own, the box of its face line, scored by the classifier and posed as the
+    hypothesis; one inside a region's box adds nothing."""
+    from pallet_bench.plugins import registry
+    from pallet_bench_frcnn.anchors import face_box
+
+    assert FrcnnConfig().line_regions is True
+    spec = registry().get("frcnn")
+    on, off = spec.make({}), spec.make({"line_regions": "false"})
+    face = (1.6, 0.25, np.pi - 0.15)
+    scan = pallet_scan(face)
+    # the region network finds this face: both give the same detections
+    assert [d.score for d in on.detect(scan)] == [d.score for d in off.detect(scan)]
+    best = max(on._hypotheses(scan), key=lambda h: h.score)
+    assert np.hypot(best.x - face[0], best.y - face[1]) < 0.05
+    # the region network misses it (its boxes taken away): only line_regions still finds it
+    for det in (on, off):
+        monkeypatch.setattr(det, "regions", lambda img: (np.zeros((0, 4)), np.zeros(0)))
+    assert not [d for d in off.detect(scan) if d.score >= spec.default_threshold]
+    found = [d for d in on.detect(scan) if d.score >= spec.default_threshold]
+    assert found
+    top = max(found, key=lambda d: d.score)
+    assert (top.x, top.y, top.yaw) == (best.x, best.y, best.yaw)
+    assert top.box == pytest.approx(tuple(face_box(on.grid, (best.x, best.y, best.yaw), on.arch.box_margin_m)))
+    assert not [d for d in on.detect(empty_scan()) if d.score >= spec.default_threshold]
+    # a hypothesis inside a region's box stays that region's pose, not a second region
+    img = on.bitmap(scan.points())
+    boxes, _, _ = on._line_regions(img, np.array([top.box]), [best])
+    assert boxes.shape == (0, 4)
 
 
 @pytest.mark.skipif(not wfile.shipped_path("fast").is_file(), reason="shipped fast weights not built yet")

@@ -40,6 +40,10 @@ class FrcnnConfig:
     pose: str = "lines"
     pose_min_score: float = 0.3
     pose_box_pad_px: float = 3.0    # a hypothesis this far outside the region's box still counts
+    # a `pose` hypothesis (>= pose_min_score) that lies in none of the region network's boxes
+    # becomes a region of its own, which the classifier scores like the others: regions the
+    # region network missed (no effect with pose=fit; docs/frcnn.md)
+    line_regions: bool = True
 
     def __post_init__(self):
         if self.config not in ARCHS:

@@ -15,6 +15,7 @@ from pallet_bench.segments import (behind_costs, behind_offsets, inner_row_cost,
                                    sort_by_x)
 
 from . import weights as wfile
+from .anchors import face_box
 from .config import Arch, FrcnnConfig
 from .pose import fit_face, in_box, points_in_box
 
@@ -108,16 +109,19 @@ class FrcnnDetector:
 
     def regions(self, img):
         """(boxes (K, 4) pixels, classifier scores (K,)) of the region network's regions in bitmap `img`."""
-        torch = self.torch
-        with torch.inference_mode():
-            boxes = self.region([img])[0]["boxes"]
-            if boxes.shape[0]:
-                from .classifier import crop_regions
+        with self.torch.inference_mode():
+            boxes = self.region([img])[0]["boxes"].numpy().astype(np.float64)
+        return boxes, self.classify(img, boxes)
 
-                scores = torch.softmax(self.classifier(crop_regions(img, boxes, self.arch.crop)), 1)[:, 1]
-            else:
-                scores = boxes.new_zeros(0)
-        return boxes.numpy().astype(np.float64), scores.numpy().astype(np.float64)
+    def classify(self, img, boxes: np.ndarray) -> np.ndarray:
+        """The classifier's scores (K,) of boxes (K, 4) in bitmap `img`."""
+        from .classifier import crop_regions
+
+        if not len(boxes):
+            return np.zeros(0)
+        with self.torch.inference_mode():
+            crops = crop_regions(img, self.torch.from_numpy(boxes.astype(np.float32)), self.arch.crop)
+            return self.torch.softmax(self.classifier(crops), 1)[:, 1].numpy().astype(np.float64)
 
     def fine_scores(self, points: np.ndarray, faces) -> np.ndarray:
         """The fine stage's probability of "pallet face" for each face hypothesis (K,)."""
@@ -163,13 +167,18 @@ class FrcnnDetector:
             out[fitted] = (empty > 0) | (none > 0)
         return out
 
-    def _poses(self, scan: Scan, points: np.ndarray, boxes: np.ndarray) -> list:
-        """Each region's face (x, y, yaw) or None: the best hypothesis of the `pose` detector
-        (`lines` or `icp`) inside the box when one scores enough, else the fit of its points."""
+    def _hypotheses(self, scan: Scan) -> list[Detection]:
+        """The `pose` detector's face hypotheses scoring >= pose_min_score (none for `pose=fit`)."""
+        if self._pose_source is None:
+            return []
+        return [h for h in self._pose_source.detect(scan)
+                if h.score >= self.config.pose_min_score and h.yaw is not None]
+
+    def _poses(self, points: np.ndarray, boxes: np.ndarray, hyps: list[Detection]) -> list:
+        """Each region's face (x, y, yaw) or None: the best of `hyps` (`_hypotheses`) inside
+        the box when there is one, else the fit of its points."""
         if not len(boxes):
             return []
-        hyps = self._pose_source.detect(scan) if self._pose_source is not None else []
-        hyps = [h for h in hyps if h.score >= self.config.pose_min_score and h.yaw is not None]
         if hyps:
             rc = self.grid.to_pixel(np.array([(h.x, h.y) for h in hyps], np.float64))
             hs = np.array([h.score for h in hyps])
@@ -184,6 +193,17 @@ class FrcnnDetector:
             faces.append(face if face is not None else fit_face(points_in_box(points, self.grid, box)))
         return faces
 
+    def _line_regions(self, img, region_boxes: np.ndarray, hyps: list[Detection]):
+        """(boxes (M, 4), classifier scores (M,), faces) of the hypotheses that lie in none of
+        the region network's boxes: each a region of its own, the box of its face line as
+        the region network was trained to draw it, its pose the hypothesis'."""
+        rc = self.grid.to_pixel(np.array([(h.x, h.y) for h in hyps], np.float64)).reshape(-1, 2)
+        lonely = [h for k, h in enumerate(hyps)
+                  if not any(in_box(rc[k:k + 1], b, self.config.pose_box_pad_px)[0] for b in region_boxes)]
+        boxes = np.array([face_box(self.grid, (h.x, h.y, h.yaw), self.arch.box_margin_m) for h in lonely],
+                         np.float64).reshape(-1, 4)
+        return boxes, self.classify(img, boxes), [(h.x, h.y, h.yaw) for h in lonely]
+
     def detect_timed(self, scan: Scan) -> tuple[list[Detection], dict[str, float]]:
         """Detections and the seconds spent per stage (bitmap, networks, pose, fine)."""
         t0 = time.perf_counter()
@@ -194,8 +214,16 @@ class FrcnnDetector:
         boxes, scores = self.regions(img)
         t2 = time.perf_counter()
         keep = scores >= self.config.score_min
+        hyps = self._hypotheses(scan) if keep.any() or self.config.line_regions else []
+        faces = self._poses(points, boxes[keep], hyps)
+        if self.config.line_regions and hyps:
+            # against every region's box: a hypothesis the region network saw but scored low stays out
+            more, more_scores, more_faces = self._line_regions(img, boxes, hyps)
+            boxes, scores = np.concatenate([boxes[keep], more]), np.concatenate([scores[keep], more_scores])
+            faces += more_faces
+            keep = scores >= self.config.score_min
+            faces = [f for f, k in zip(faces, keep) if k]
         boxes, scores = boxes[keep], scores[keep]
-        faces = self._poses(scan, points, boxes)
         t3 = time.perf_counter()
         if self.fine is not None:
             # The 1 cm look decides where a face pose was fitted; a region without one keeps its score.
