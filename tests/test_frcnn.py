@@ -386,9 +386,35 @@ def test_line_regions_give_the_classifier_a_face_the_region_network_missed(monke
     assert top.box == pytest.approx(tuple(face_box(on.grid, (best.x, best.y, best.yaw), on.arch.box_margin_m)))
     assert not [d for d in on.detect(empty_scan()) if d.score >= spec.default_threshold]
     # a hypothesis inside a region's box stays that region's pose, not a second region
-    img = on.bitmap(scan.points())
-    boxes, _, _ = on._line_regions(img, np.array([top.box]), [best])
-    assert boxes.shape == (0, 4)
+    assert on._lonely(np.array([top.box]), [best]).size == 0
+
+
+@pytest.mark.skipif(not wfile.shipped_path("fast").is_file(), reason="shipped fast weights not built yet")
+def test_line_rescore_keeps_one_region_per_hypothesis_at_the_better_score(monkeypatch):
+    """`line_rescore` (default on): of the regions a hypothesis poses, the best-scored one
+    stays, with the higher of its score and that of the hypothesis' own box; without it,
+    every such region is a detection at the same pose with the region network's box's score."""
+    from pallet_bench.plugins import registry
+
+    assert FrcnnConfig().line_rescore is True
+    spec = registry().get("frcnn")
+    on, off = spec.make({}), spec.make({"line_rescore": "false"})
+    face = (1.6, 0.25, np.pi - 0.15)
+    scan = pallet_scan(face)
+    best = max(on._hypotheses(scan), key=lambda h: h.score)
+    rc = on.grid.to_pixel(np.array([[best.x, best.y]]))[0]
+    # two boxes around the face, off its centre, that the "region network" scores low
+    boxes = np.array([[rc[1] - 6, rc[0] - 10, rc[1] + 4, rc[0] + 6], [rc[1] - 4, rc[0] - 6, rc[1] + 6, rc[0] + 10]])
+    for det in (on, off):
+        monkeypatch.setattr(det, "regions", lambda img: (boxes.copy(), np.array([0.2, 0.3])))
+    own = on.classify(on.bitmap(scan.points()), on._hypothesis_boxes([best]))[0]
+    assert own >= 0.5
+    got = on.detect(scan)
+    assert len(got) == 1 and got[0].score == pytest.approx(own)
+    assert (got[0].x, got[0].y, got[0].yaw) == (best.x, best.y, best.yaw) and got[0].box == tuple(boxes[1])
+    dup = off.detect(scan)
+    assert sorted(d.score for d in dup) == pytest.approx([0.2, 0.3])
+    assert {(d.x, d.y, d.yaw) for d in dup} == {(best.x, best.y, best.yaw)}
 
 
 @pytest.mark.skipif(not wfile.shipped_path("fast").is_file(), reason="shipped fast weights not built yet")

@@ -44,6 +44,10 @@ class FrcnnConfig:
     # becomes a region of its own, which the classifier scores like the others: regions the
     # region network missed (no effect with pose=fit; docs/frcnn.md)
     line_regions: bool = True
+    # with line_regions: of the regions one hypothesis poses, the best-scored stays, with the
+    # higher of its classifier score and that of the hypothesis' own box (a region box off
+    # the face's centre can score a pallet low; docs/frcnn.md)
+    line_rescore: bool = True
 
     def __post_init__(self):
         if self.config not in ARCHS:

@@ -174,35 +174,64 @@ class FrcnnDetector:
         return [h for h in self._pose_source.detect(scan)
                 if h.score >= self.config.pose_min_score and h.yaw is not None]
 
-    def _poses(self, points: np.ndarray, boxes: np.ndarray, hyps: list[Detection]) -> list:
-        """Each region's face (x, y, yaw) or None: the best of `hyps` (`_hypotheses`) inside
-        the box when there is one, else the fit of its points."""
-        if not len(boxes):
-            return []
-        if hyps:
+    def _box_hypotheses(self, boxes: np.ndarray, hyps: list[Detection]) -> np.ndarray:
+        """(K,) the index in `hyps` of the best-scored hypothesis inside each box (grown by
+        pose_box_pad_px), -1 where none is."""
+        out = np.full(len(boxes), -1)
+        if hyps and len(boxes):
             rc = self.grid.to_pixel(np.array([(h.x, h.y) for h in hyps], np.float64))
             hs = np.array([h.score for h in hyps])
-        faces = []
-        for box in boxes:
-            face = None
-            if hyps:
+            for k, box in enumerate(boxes):
                 inside = np.flatnonzero(in_box(rc, box, self.config.pose_box_pad_px))
                 if inside.size:
-                    h = hyps[inside[np.argmax(hs[inside])]]
-                    face = (h.x, h.y, h.yaw)
-            faces.append(face if face is not None else fit_face(points_in_box(points, self.grid, box)))
-        return faces
+                    out[k] = inside[np.argmax(hs[inside])]
+        return out
 
-    def _line_regions(self, img, region_boxes: np.ndarray, hyps: list[Detection]):
-        """(boxes (M, 4), classifier scores (M,), faces) of the hypotheses that lie in none of
-        the region network's boxes: each a region of its own, the box of its face line as
-        the region network was trained to draw it, its pose the hypothesis'."""
+    def _poses(self, points: np.ndarray, boxes: np.ndarray, hyps: list[Detection], index=None) -> list:
+        """Each region's face (x, y, yaw) or None: the best of `hyps` (`_hypotheses`) inside
+        the box when there is one, else the fit of its points. `index`: `_box_hypotheses`'
+        answer, where the caller has it."""
+        index = self._box_hypotheses(boxes, hyps) if index is None else index
+        return [(hyps[i].x, hyps[i].y, hyps[i].yaw) if i >= 0 else fit_face(points_in_box(points, self.grid, box))
+                for box, i in zip(boxes, index)]
+
+    def _hypothesis_boxes(self, hyps: list[Detection]) -> np.ndarray:
+        """(M, 4) the box of each hypothesis' face line, as the region network was trained to draw it."""
+        return np.array([face_box(self.grid, (h.x, h.y, h.yaw), self.arch.box_margin_m) for h in hyps],
+                        np.float64).reshape(-1, 4)
+
+    def _lonely(self, region_boxes: np.ndarray, hyps: list[Detection]) -> np.ndarray:
+        """Indices of the hypotheses that lie in none of the region network's boxes."""
         rc = self.grid.to_pixel(np.array([(h.x, h.y) for h in hyps], np.float64)).reshape(-1, 2)
-        lonely = [h for k, h in enumerate(hyps)
-                  if not any(in_box(rc[k:k + 1], b, self.config.pose_box_pad_px)[0] for b in region_boxes)]
-        boxes = np.array([face_box(self.grid, (h.x, h.y, h.yaw), self.arch.box_margin_m) for h in lonely],
-                         np.float64).reshape(-1, 4)
-        return boxes, self.classify(img, boxes), [(h.x, h.y, h.yaw) for h in lonely]
+        return np.array([k for k in range(len(hyps))
+                         if not any(in_box(rc[k:k + 1], b, self.config.pose_box_pad_px)[0] for b in region_boxes)],
+                        int)
+
+    def _with_line_regions(self, img, points: np.ndarray, boxes: np.ndarray, scores: np.ndarray,
+                           hyps: list[Detection]):
+        """(boxes, scores, faces) of the region network's regions and of the hypotheses that
+        lie in none of their boxes (`line_regions`), each of those a region of its own,
+        scored by the classifier and posed as the hypothesis. With `line_rescore`, a region
+        posed by a hypothesis takes the higher of its score and that of the hypothesis' box.
+        Regions below score_min are dropped after both."""
+        index = self._box_hypotheses(boxes, hyps)     # against every region's box, whatever its score
+        lonely = self._lonely(boxes, hyps)
+        if self.config.line_rescore and (index >= 0).any():
+            # one region per hypothesis (the best-scored of those it poses), rescored: else
+            # every box around one face would take the face's score, duplicates that cost AP
+            used = np.unique(index[index >= 0])
+            best = np.array([np.flatnonzero(index == i)[np.argmax(scores[index == i])] for i in used])
+            single = np.concatenate([np.flatnonzero(index < 0), best])
+            single.sort()
+            boxes, scores, index = boxes[single], scores[single].copy(), index[single]
+            posed = np.flatnonzero(index >= 0)
+            own = self.classify(img, self._hypothesis_boxes([hyps[i] for i in index[posed]]))
+            scores[posed] = np.maximum(scores[posed], own)
+        boxes = np.concatenate([boxes, self._hypothesis_boxes([hyps[i] for i in lonely])])
+        scores = np.concatenate([scores, self.classify(img, boxes[len(index):])])
+        index = np.concatenate([index, lonely])
+        keep = scores >= self.config.score_min
+        return boxes[keep], scores[keep], self._poses(points, boxes[keep], hyps, index[keep])
 
     def detect_timed(self, scan: Scan) -> tuple[list[Detection], dict[str, float]]:
         """Detections and the seconds spent per stage (bitmap, networks, pose, fine)."""
@@ -215,15 +244,11 @@ class FrcnnDetector:
         t2 = time.perf_counter()
         keep = scores >= self.config.score_min
         hyps = self._hypotheses(scan) if keep.any() or self.config.line_regions else []
-        faces = self._poses(points, boxes[keep], hyps)
         if self.config.line_regions and hyps:
-            # against every region's box: a hypothesis the region network saw but scored low stays out
-            more, more_scores, more_faces = self._line_regions(img, boxes, hyps)
-            boxes, scores = np.concatenate([boxes[keep], more]), np.concatenate([scores[keep], more_scores])
-            faces += more_faces
-            keep = scores >= self.config.score_min
-            faces = [f for f, k in zip(faces, keep) if k]
-        boxes, scores = boxes[keep], scores[keep]
+            boxes, scores, faces = self._with_line_regions(img, points, boxes, scores, hyps)
+        else:
+            boxes, scores = boxes[keep], scores[keep]
+            faces = self._poses(points, boxes, hyps)
         t3 = time.perf_counter()
         if self.fine is not None:
             # The 1 cm look decides where a face pose was fitted; a region without one keeps its score.
