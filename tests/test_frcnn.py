@@ -386,7 +386,7 @@ def test_line_regions_give_the_classifier_a_face_the_region_network_missed(monke
     assert top.box == pytest.approx(tuple(face_box(on.grid, (best.x, best.y, best.yaw), on.arch.box_margin_m)))
     assert not [d for d in on.detect(empty_scan()) if d.score >= spec.default_threshold]
     # a hypothesis inside a region's box stays that region's pose, not a second region
-    assert on._lonely(np.array([top.box]), [best]).size == 0
+    assert on._inside(np.array([top.box]), [best]).tolist() == [[True]]
 
 
 @pytest.mark.skipif(not wfile.shipped_path("fast").is_file(), reason="shipped fast weights not built yet")

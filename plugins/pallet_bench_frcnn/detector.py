@@ -174,18 +174,21 @@ class FrcnnDetector:
         return [h for h in self._pose_source.detect(scan)
                 if h.score >= self.config.pose_min_score and h.yaw is not None]
 
-    def _box_hypotheses(self, boxes: np.ndarray, hyps: list[Detection]) -> np.ndarray:
-        """(K,) the index in `hyps` of the best-scored hypothesis inside each box (grown by
-        pose_box_pad_px), -1 where none is."""
-        out = np.full(len(boxes), -1)
-        if hyps and len(boxes):
-            rc = self.grid.to_pixel(np.array([(h.x, h.y) for h in hyps], np.float64))
-            hs = np.array([h.score for h in hyps])
-            for k, box in enumerate(boxes):
-                inside = np.flatnonzero(in_box(rc, box, self.config.pose_box_pad_px))
-                if inside.size:
-                    out[k] = inside[np.argmax(hs[inside])]
-        return out
+    def _inside(self, boxes: np.ndarray, hyps: list[Detection]) -> np.ndarray:
+        """(K, M) True where hypothesis m lies inside box k grown by pose_box_pad_px."""
+        if not hyps or not len(boxes):
+            return np.zeros((len(boxes), len(hyps)), bool)
+        rc = self.grid.to_pixel(np.array([(h.x, h.y) for h in hyps], np.float64))
+        return np.stack([in_box(rc, box, self.config.pose_box_pad_px) for box in boxes])
+
+    def _box_hypotheses(self, boxes: np.ndarray, hyps: list[Detection], inside=None) -> np.ndarray:
+        """(K,) the index in `hyps` of the best-scored hypothesis inside each box, -1 where
+        none is. `inside`: `_inside`'s answer, where the caller has it."""
+        inside = self._inside(boxes, hyps) if inside is None else inside
+        if not inside.size:
+            return np.full(len(boxes), -1)
+        hs = np.array([h.score for h in hyps])
+        return np.where(inside.any(1), np.argmax(np.where(inside, hs, -np.inf), axis=1), -1)
 
     def _poses(self, points: np.ndarray, boxes: np.ndarray, hyps: list[Detection], index=None) -> list:
         """Each region's face (x, y, yaw) or None: the best of `hyps` (`_hypotheses`) inside
@@ -200,22 +203,16 @@ class FrcnnDetector:
         return np.array([face_box(self.grid, (h.x, h.y, h.yaw), self.arch.box_margin_m) for h in hyps],
                         np.float64).reshape(-1, 4)
 
-    def _lonely(self, region_boxes: np.ndarray, hyps: list[Detection]) -> np.ndarray:
-        """Indices of the hypotheses that lie in none of the region network's boxes."""
-        rc = self.grid.to_pixel(np.array([(h.x, h.y) for h in hyps], np.float64)).reshape(-1, 2)
-        return np.array([k for k in range(len(hyps))
-                         if not any(in_box(rc[k:k + 1], b, self.config.pose_box_pad_px)[0] for b in region_boxes)],
-                        int)
-
     def _with_line_regions(self, img, points: np.ndarray, boxes: np.ndarray, scores: np.ndarray,
                            hyps: list[Detection]):
         """(boxes, scores, faces) of the region network's regions and of the hypotheses that
         lie in none of their boxes (`line_regions`), each of those a region of its own,
-        scored by the classifier and posed as the hypothesis. With `line_rescore`, a region
-        posed by a hypothesis takes the higher of its score and that of the hypothesis' box.
-        Regions below score_min are dropped after both."""
-        index = self._box_hypotheses(boxes, hyps)     # against every region's box, whatever its score
-        lonely = self._lonely(boxes, hyps)
+        scored by the classifier and posed as the hypothesis. With `line_rescore`, of the
+        regions one hypothesis poses the best-scored stays, with the higher of its score and
+        that of the hypothesis' box. Regions below score_min are dropped after both."""
+        inside = self._inside(boxes, hyps)           # every region's box, whatever its score
+        index = self._box_hypotheses(boxes, hyps, inside)
+        lonely = np.flatnonzero(~inside.any(axis=0))
         if self.config.line_rescore and (index >= 0).any():
             # one region per hypothesis (the best-scored of those it poses), rescored: else
             # every box around one face would take the face's score, duplicates that cost AP
@@ -227,8 +224,8 @@ class FrcnnDetector:
             posed = np.flatnonzero(index >= 0)
             own = self.classify(img, self._hypothesis_boxes([hyps[i] for i in index[posed]]))
             scores[posed] = np.maximum(scores[posed], own)
-        boxes = np.concatenate([boxes, self._hypothesis_boxes([hyps[i] for i in lonely])])
-        scores = np.concatenate([scores, self.classify(img, boxes[len(index):])])
+        more = self._hypothesis_boxes([hyps[i] for i in lonely])
+        boxes, scores = np.concatenate([boxes, more]), np.concatenate([scores, self.classify(img, more)])
         index = np.concatenate([index, lonely])
         keep = scores >= self.config.score_min
         return boxes[keep], scores[keep], self._poses(points, boxes[keep], hyps, index[keep])
