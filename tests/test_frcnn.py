@@ -527,3 +527,42 @@ def test_training_mines_with_a_region_network_free_of_subnormals(monkeypatch):
     region, _, _ = tr.train(tiny_frames(), ARCHS["fast"], seed=0, epochs=(1, 1), show=False)
     assert seen and seen[0] >= tiny
     assert not any(bool(((p.abs() < tiny) & (p != 0)).any()) for p in region.parameters())
+
+
+def test_hypothesis_boxes_join_the_classifier_images_of_unaugmented_frames():
+    """`retrain --hypothesis-boxes`: the boxes of the `lines` face hypotheses (which the
+    detector scores too) are labelled by IoU with the faces like the region proposals, all
+    kept, and only on copy 0 of a frame that keeps its scan (augmented copies have no beams)."""
+    from pallet_bench_frcnn.crops import NEG_IOU, POS_IOU, build_crop_set, frame_crops, iou
+    from pallet_bench_frcnn.data import Frame
+    from pallet_bench_frcnn.retrain import hypothesis_box_finder
+
+    arch = ARCHS["fast"]
+    face = (1.6, 0.25, np.pi - 0.15)
+    scan = pallet_scan(face)
+    found = hypothesis_box_finder(arch)(scan)
+    truth = face_box(arch.grid_obj, face, arch.box_margin_m)[None]
+    assert len(found) and iou(found, truth).max() >= POS_IOU          # the face's own hypothesis
+    img, gt = training_image(scan.points(), np.array([face]), arch.grid_obj, arch.box_margin_m, None)
+    far_away = np.array([[5.0, 5.0, 15.0, 12.0]], np.float32)
+    w = truth[0, 2] - truth[0, 0]
+    between = truth + [[0.45 * w, 0, 0.45 * w, 0]]                   # IoU (1 - 0.45) / (1 + 0.45) = 0.38
+    assert NEG_IOU <= iou(between, gt)[0, 0] < POS_IOU                # neither: left out
+    extra = np.concatenate([truth, far_away, between]).astype(np.float32)
+    rng = lambda: np.random.default_rng(3)                           # noqa: E731
+    b0, y0 = frame_crops(img, gt, arch, rng())
+    b1, y1 = frame_crops(img, gt, arch, rng(), extra=extra)
+    assert (y1 == 1).sum() == (y0 == 1).sum() + 1 and (y1 == 0).sum() == (y0 == 0).sum() + 1
+    assert any(np.allclose(b, far_away[0]) for b in b1[y1 == 0])
+    frames = [Frame(scan.points(), np.array([face]), "g0", scan), Frame(scan.points(), np.array([face]), "g1")]
+    calls = []
+
+    def stub(s):
+        calls.append(s)
+        return extra
+
+    _, ys, fi, copy = build_crop_set(frames, arch, 0, augmented_copies=1, hypothesis_boxes=stub)
+    _, ys0, fi0, copy0 = build_crop_set(frames, arch, 0, augmented_copies=1)
+    assert calls == [scan]                                            # copy 0 of the frame with a scan only
+    for f, c, more in ((0, 0, 2), (0, 1, 0), (1, 0, 0), (1, 1, 0)):
+        assert ((fi == f) & (copy == c)).sum() == ((fi0 == f) & (copy0 == c)).sum() + more
