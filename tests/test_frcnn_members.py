@@ -172,31 +172,3 @@ def test_retrain_without_a_fold_file_is_refused_in_one_line(tmp_path, pdt_dir, c
     assert len(err) == 1 and "validation fold" in err[0] and "--no-validation" in err[0]
     assert not (tmp_path / "w.pt").exists()
     assert main([*common, "--no-validation"]) == 0 and (tmp_path / "w.pt").is_file()
-
-
-def test_retrain_hypothesis_boxes_add_images_and_keep_their_own_cache(tmp_path, pdt_dir, capsys):
-    """`--hypothesis-boxes` mines more region images (the `lines` hypotheses' boxes), and a
-    cache mined with it is refused without it, and the other way round, in one line."""
-    import json
-
-    from frcnn_scenes import pdt_subset
-
-    from pallet_bench_frcnn.retrain import main
-
-    root = pdt_subset(tmp_path, pdt_dir)
-    common = ["--base", str(wfile.shipped_path("fast")), "--dataset", f"pdt:{root}", "--epochs", "1",
-              "--copies", "0", "--threads", "1"]
-
-    def run(*extra):
-        code = main([*common, "--out", str(tmp_path / "w.pt"), *extra])
-        return code, capsys.readouterr()
-
-    assert run("--cache", str(tmp_path / "plain.pt"))[0] == 0
-    plain = wfile.load(tmp_path / "w.pt")["meta"]["classifier_retrain"]["samples"]
-    assert run("--hypothesis-boxes", "--cache", str(tmp_path / "hyp.pt"))[0] == 0
-    assert wfile.load(tmp_path / "w.pt")["meta"]["classifier_retrain"]["samples"] > plain
-    for cache, extra, kind in (("hyp.pt", [], "with"), ("plain.pt", ["--hypothesis-boxes"], "without")):
-        code, io = run(*extra, "--cache", str(tmp_path / cache))
-        err = [ln for ln in io.err.splitlines() if ln.startswith("error")]
-        assert code == 2 and len(err) == 1 and f"mined {kind} --hypothesis-boxes" in err[0]
-        assert "Traceback" not in io.err and json.loads(io.out or "{}") == {}

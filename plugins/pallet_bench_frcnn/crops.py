@@ -57,29 +57,21 @@ def label_proposals(props: np.ndarray, gt: np.ndarray):
 
 
 def frame_crops(img, gt, arch: Arch, rng, proposals: np.ndarray | None = None,
-                n_jitter: int = 3, n_random: int = 4, n_hard: int = 12, extra: np.ndarray | None = None):
-    """(boxes (K, 4), labels (K,)) of one frame's classifier samples. `extra`: more boxes
-    the detector scores (the face hypotheses' boxes), labelled like the proposals, all kept."""
+                n_jitter: int = 3, n_random: int = 4, n_hard: int = 12):
+    """(boxes (K, 4), labels (K,)) of one frame's classifier samples."""
     pos = [gt, jitter(gt, rng, n_jitter)]
     neg = [random_boxes(img, gt, arch, rng, n_random)]
     if proposals is not None and len(proposals):
         p, n = label_proposals(proposals, gt)
         pos.append(p)
         neg.append(n[:n_hard])   # proposals come sorted by score: the hardest first
-    if extra is not None and len(extra):
-        p, n = label_proposals(extra, gt)
-        pos.append(p)
-        neg.append(n)
     pos, neg = np.concatenate(pos).reshape(-1, 4), np.concatenate(neg).reshape(-1, 4)
     return np.concatenate([pos, neg]).astype(np.float32), np.r_[np.ones(len(pos)), np.zeros(len(neg))].astype(np.int64)
 
 
-def build_crop_set(frames, arch: Arch, seed: int, region=None, augmented_copies: int = 1, progress=None,
-                   hypothesis_boxes=None):
+def build_crop_set(frames, arch: Arch, seed: int, region=None, augmented_copies: int = 1, progress=None):
     """Classifier training set over `frames`: (crops (N, 1, c, c) float16, labels (N,),
-    frame (N,) and copy (N,) each crop came from; copy 0 is the unaugmented frame).
-    `hypothesis_boxes(scan) -> (M, 4)`: boxes the detector also scores, added on copy 0
-    of each frame that keeps its scan (an augmented copy has no beams to find them on)."""
+    frame (N,) and copy (N,) each crop came from; copy 0 is the unaugmented frame)."""
     import torch
 
     from .classifier import crop_regions
@@ -100,10 +92,7 @@ def build_crop_set(frames, arch: Arch, seed: int, region=None, augmented_copies:
                 if region is not None:
                     with torch.inference_mode():
                         props = region([t])[0]["boxes"].numpy()
-                extra = None
-                if hypothesis_boxes is not None and copy == 0 and fr.scan is not None:
-                    extra = hypothesis_boxes(fr.scan)
-                boxes, labels = frame_crops(img, gt, arch, rng, props, extra=extra)
+                boxes, labels = frame_crops(img, gt, arch, rng, props)
                 with torch.inference_mode():
                     xs.append(crop_regions(t, torch.from_numpy(boxes), arch.crop).half())
                 ys.append(torch.from_numpy(labels))

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from pallet_bench.errors import DatasetError
-from pallet_bench.scan import Scan
 from pallet_bench.sources import SOURCES, open_dataset
 
 
@@ -23,7 +22,6 @@ class Frame:
     points: np.ndarray      # (M, 2) float64, sensor frame
     faces: np.ndarray       # (K, 3) visible faces [x, y, yaw], sensor frame; (0, 3) = no pallet
     group: str              # "spec|sequence": frames of one group never straddle folds
-    scan: Scan | None = None  # the scan itself, for what needs its beams (the `lines` hypotheses)
 
 
 def split_specs(text: str) -> list[str]:
@@ -45,7 +43,7 @@ def load_frames(text: str, seed: int = 0) -> tuple[list[Frame], dict]:
                 continue
             for t, scan in enumerate(seq.scans):
                 faces = seq.truth.in_sensor_frame(t, partly=True)   # a partly seen face is a pallet too
-                frames.append(Frame(scan.points(), np.asarray(faces, float).reshape(-1, 3), f"{spec}|{seq.name}", scan))
+                frames.append(Frame(scan.points(), np.asarray(faces, float).reshape(-1, 3), f"{spec}|{seq.name}"))
                 incs.append(scan.angle_increment)
                 fovs.append(scan.fov)
                 if np.isfinite(scan.range_max):

@@ -31,33 +31,6 @@ def build_networks(arch: Arch):
     return build_region_network(arch), build_classifier(arch.classifier, arch.crop, arch.members)
 
 
-def pose_source(pose: str):
-    """The detector whose face hypotheses pose the regions (`pose`), or None for `fit`.
-    Every face hypothesis, inner rows and (for `lines`) rows with nothing behind included:
-    which of them is a pallet is this detector's call (its networks, then its two checks),
-    not the classical reporting rule or costs. (`pose=icp` keeps icp's own costs of the
-    pallet behind the face, part of its score since the seventh stop; it was measured that way.)"""
-    if pose == "lines":
-        from pallet_bench_lines.detector import LinesConfig, LinesDetector
-
-        return LinesDetector(LinesConfig(inner_view=False, w_inner_empty=0.0, w_no_inner=0.0))
-    if pose == "icp":
-        from pallet_bench_icp.detector import ICPConfig, ICPDetector
-
-        return ICPDetector(ICPConfig(inner_view=False))
-    return None
-
-
-def face_hypotheses(source, scan: Scan, min_score: float) -> list[Detection]:
-    """`source`'s face hypotheses with a yaw scoring >= min_score: what poses the regions."""
-    return [h for h in source.detect(scan) if h.score >= min_score and h.yaw is not None]
-
-
-def hypothesis_boxes(grid, hyps: list[Detection], margin_m: float) -> np.ndarray:
-    """(M, 4) the box of each hypothesis' face line, as the region network was trained to draw it."""
-    return np.array([face_box(grid, (h.x, h.y, h.yaw), margin_m) for h in hyps], np.float64).reshape(-1, 4)
-
-
 class FrcnnDetector:
     def __init__(self, config: FrcnnConfig):
         self.config = config
@@ -92,8 +65,22 @@ class FrcnnDetector:
         if config.threads:
             self.torch.set_num_threads(config.threads)
         self._warned: set[str] = set()
-        self._pose_source = pose_source(config.pose)
+        self._pose_source = None
+        # every face hypothesis, inner rows and (for `lines`) rows with nothing behind
+        # included: which of them is a pallet is this detector's call (its networks, then
+        # its two checks), not the classical reporting rule or costs. (`pose=icp` keeps
+        # icp's own costs of the pallet behind the face, part of its score since the
+        # seventh stop; it was measured that way.)
+        if config.pose == "lines":
+            from pallet_bench_lines.detector import LinesConfig, LinesDetector
 
+            self._pose_source = LinesDetector(LinesConfig(inner_view=False, w_inner_empty=0.0, w_no_inner=0.0))
+        elif config.pose == "icp":
+            from pallet_bench_icp.detector import ICPConfig, ICPDetector
+
+            self._pose_source = ICPDetector(ICPConfig(inner_view=False))
+
+    # --- field notes: the weights know what they were trained for; say so once when input leaves it
     def _warn_once(self, key: str, msg: str) -> None:
         if key not in self._warned:
             self._warned.add(key)
@@ -184,7 +171,8 @@ class FrcnnDetector:
         """The `pose` detector's face hypotheses scoring >= pose_min_score (none for `pose=fit`)."""
         if self._pose_source is None:
             return []
-        return face_hypotheses(self._pose_source, scan, self.config.pose_min_score)
+        return [h for h in self._pose_source.detect(scan)
+                if h.score >= self.config.pose_min_score and h.yaw is not None]
 
     def _inside(self, boxes: np.ndarray, hyps: list[Detection]) -> np.ndarray:
         """(K, M) True where hypothesis m lies inside box k grown by pose_box_pad_px."""
@@ -211,7 +199,9 @@ class FrcnnDetector:
                 for box, i in zip(boxes, index)]
 
     def _hypothesis_boxes(self, hyps: list[Detection]) -> np.ndarray:
-        return hypothesis_boxes(self.grid, hyps, self.arch.box_margin_m)
+        """(M, 4) the box of each hypothesis' face line, as the region network was trained to draw it."""
+        return np.array([face_box(self.grid, (h.x, h.y, h.yaw), self.arch.box_margin_m) for h in hyps],
+                        np.float64).reshape(-1, 4)
 
     def _with_line_regions(self, img, points: np.ndarray, boxes: np.ndarray, scores: np.ndarray,
                            hyps: list[Detection]):

@@ -71,21 +71,6 @@ def augment_crops(x, g):
     return torch.where(stray, torch.ones_like(x), x)
 
 
-def hypothesis_box_finder(arch):
-    """scan -> (M, 4) the boxes of the face hypotheses the detector (default `pose` and
-    `pose_min_score`) scores besides its regions (`line_regions`, `line_rescore`)."""
-    from .config import FrcnnConfig
-    from .detector import face_hypotheses, hypothesis_boxes, pose_source
-
-    cfg = FrcnnConfig()
-    source, grid = pose_source(cfg.pose), arch.grid_obj
-
-    def boxes(scan):
-        return hypothesis_boxes(grid, face_hypotheses(source, scan, cfg.pose_min_score),
-                                arch.box_margin_m).astype(np.float32)
-    return boxes
-
-
 def frame_scores(region, frames, arch):
     """Region images of the detector's regions of every frame (as FrcnnDetector) and their frame index."""
     import torch
@@ -181,8 +166,6 @@ def main(argv=None) -> int:
                    help="keep the final epoch (default: the best on the validation fold)")
     p.add_argument("--no-validation", action="store_true",
                    help="train on the validation fold too and keep the final epoch (implies --last)")
-    p.add_argument("--hypothesis-boxes", action="store_true",
-                   help="also train on the boxes of the `lines` face hypotheses, which the detector scores too")
     p.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
     if not 1 <= args.members <= MAX_MEMBERS or args.epochs < 1:
@@ -227,28 +210,20 @@ def main(argv=None) -> int:
             print(f"error: --cache {cache} was mined {'with' if args.no_validation else 'without'} a validation "
                   f"fold held out; use another --cache file", file=sys.stderr)
             return 2
-        if bool(saved.get("hypothesis_boxes", False)) != args.hypothesis_boxes:
-            print(f"error: --cache {cache} was mined {'without' if args.hypothesis_boxes else 'with'} "
-                  f"--hypothesis-boxes; use another --cache file", file=sys.stderr)
-            return 2
         xs, ys, vcrops, vowner = (saved[k] for k in ("xs", "ys", "vcrops", "vowner"))
         vowner = vowner.numpy()
     else:
         # Real scenes get augmented copies (more varied PDT negatives); the simulator is varied already.
         real = [f for f in train if f.group.startswith("pdt:")]
         sim = [f for f in train if not f.group.startswith("pdt:")]
-        hyp_boxes = hypothesis_box_finder(arch) if args.hypothesis_boxes else None
-        parts = [build_crop_set(real, arch, args.seed, region, augmented_copies=args.copies,
-                                hypothesis_boxes=hyp_boxes)]
+        parts = [build_crop_set(real, arch, args.seed, region, augmented_copies=args.copies)]
         if sim:
-            parts.append(build_crop_set(sim, arch, args.seed + 1, region, augmented_copies=0,
-                                        hypothesis_boxes=hyp_boxes))
+            parts.append(build_crop_set(sim, arch, args.seed + 1, region, augmented_copies=0))
         xs, ys = torch.cat([q[0] for q in parts]), torch.cat([q[1] for q in parts])
         vcrops, vowner = frame_scores(region, val, arch)
         if cache is not None:
             torch.save({"xs": xs, "ys": ys, "vcrops": vcrops, "vowner": torch.from_numpy(vowner),
-                        "no_validation": torch.tensor(args.no_validation),
-                        "hypothesis_boxes": torch.tensor(args.hypothesis_boxes)}, cache)
+                        "no_validation": torch.tensor(args.no_validation)}, cache)
     print(f"{len(ys)} region images ({int(ys.sum())} positive), mined in {time.perf_counter() - t0:.0f} s",
           file=sys.stderr)
 
