@@ -80,6 +80,9 @@ def test_two_laser_topics_are_two_sequences(tmp_path):
     names = [s.name for s in open_dataset(f"rosbag:{bag}").sequences()]
     assert names == ["two/front/scan", "two/rear/scan"]
     assert [s.name for s in open_dataset(f"rosbag:{bag}#rear/scan").sequences()] == ["two/rear/scan"]
+    for empty in ("#", "#/"):      # a '#' with no topic is a mistake, not "every topic"
+        with pytest.raises(DatasetError, match="no topic after '#'"):
+            open_dataset(f"rosbag:{bag}{empty}")
 
 
 def test_a_bag_path_with_a_hash(tmp_path):

@@ -90,6 +90,9 @@ class RosbagSource(Source):
             path, topic = arg, ""
         else:
             path, _, topic = arg.rpartition("#")
+            if not topic.strip("/"):   # else 'bag#' would quietly read every topic
+                raise DatasetError(f"{path}: no topic after '#': name a LaserScan topic ('#/scan') "
+                                   f"or leave the '#' out to read them all")
         self.path = Path(path)
         self.topic = ("/" + topic.lstrip("/")) if topic else None
         if not self.path.exists():
