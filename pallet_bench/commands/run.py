@@ -16,9 +16,11 @@ from ..errors import ConfigError, UserError
 from .common import DEFAULT_DATASET, add_dataset, add_detector_settings, check_distinct, check_writable, write_json
 
 # The project's best detector on the default suite, by measurement: `pallet-bench compare
-# --detectors frcnn,lines,icp --dataset sim:standard` gave AP 0.875 / 0.856 / 0.636 and MOTA
-# 0.813 / 0.720 / 0.640 for lines / icp / frcnn (2026-12-13). It needs no extra, so the
-# default runs right after any install.
+# --detectors lines,icp,frcnn --dataset sim:standard --egomotion odometry` (2026-12-14) gave
+# AP 0.953 / 0.959 / 0.975, pallets confirmed 45 / 44 / 40 of 46 (none false), MOTA
+# 0.900 / 0.828 / 0.775 and frame accuracy 95.0 / 93.9 / 94.2 % for lines / icp / frcnn:
+# frcnn ranks faces best, lines tracks them best, at a sixth of frcnn's time. It needs no
+# extra, so the default runs right after any install.
 DEFAULT_DETECTOR = "lines"
 DEFAULT_JSON = "reports/latest.json"
 DEFAULT_REPORT = "reports/latest.html"
