@@ -385,8 +385,15 @@ def test_line_regions_give_the_classifier_a_face_the_region_network_missed(monke
     assert (top.x, top.y, top.yaw) == (best.x, best.y, best.yaw)
     assert top.box == pytest.approx(tuple(face_box(on.grid, (best.x, best.y, best.yaw), on.arch.box_margin_m)))
     assert not [d for d in on.detect(empty_scan()) if d.score >= spec.default_threshold]
-    # a hypothesis inside a region's box stays that region's pose, not a second region
-    assert on._inside(np.array([top.box]), [best]).tolist() == [[True]]
+    # a hypothesis inside a region's box is that region's pose, not a second region, also
+    # where the region scores below score_min (with line_rescore off it is then dropped)
+    rc = on.grid.to_pixel(np.array([[best.x, best.y]]))[0]
+    box = np.array([[rc[1] - 6, rc[0] - 10, rc[1] + 4, rc[0] + 6]])
+    for det in (on, off):
+        monkeypatch.setattr(det, "regions", lambda img: (box.copy(), np.array([0.6])))
+    no_rescore = spec.make({"line_rescore": "false"})
+    monkeypatch.setattr(no_rescore, "regions", lambda img: (box.copy(), np.array([0.01])))
+    assert len(on.detect(scan)) == 1 and len(off.detect(scan)) == 1 and no_rescore.detect(scan) == []
 
 
 @pytest.mark.skipif(not wfile.shipped_path("fast").is_file(), reason="shipped fast weights not built yet")
@@ -407,7 +414,7 @@ def test_line_rescore_keeps_one_region_per_hypothesis_at_the_better_score(monkey
     boxes = np.array([[rc[1] - 6, rc[0] - 10, rc[1] + 4, rc[0] + 6], [rc[1] - 4, rc[0] - 6, rc[1] + 6, rc[0] + 10]])
     for det in (on, off):
         monkeypatch.setattr(det, "regions", lambda img: (boxes.copy(), np.array([0.2, 0.3])))
-    own = on.classify(on.bitmap(scan.points()), on._hypothesis_boxes([best]))[0]
+    own = on.classify(on.bitmap(scan.points()), on._face_boxes([best]))[0]
     assert own >= 0.5
     got = on.detect(scan)
     assert len(got) == 1 and got[0].score == pytest.approx(own)
@@ -415,6 +422,12 @@ def test_line_rescore_keeps_one_region_per_hypothesis_at_the_better_score(monkey
     dup = off.detect(scan)
     assert sorted(d.score for d in dup) == pytest.approx([0.2, 0.3])
     assert {(d.x, d.y, d.yaw) for d in dup} == {(best.x, best.y, best.yaw)}
+    # a region below score_min is rescored before the floor drops it
+    for det in (on, off):
+        monkeypatch.setattr(det, "regions", lambda img: (boxes[:1].copy(), np.array([0.01])))
+    low = on.detect(scan)
+    assert len(low) == 1 and low[0].score == pytest.approx(own) and low[0].box == tuple(boxes[0])
+    assert off.detect(scan) == []
 
 
 @pytest.mark.skipif(not wfile.shipped_path("fast").is_file(), reason="shipped fast weights not built yet")

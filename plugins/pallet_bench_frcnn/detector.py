@@ -181,7 +181,7 @@ class FrcnnDetector:
         rc = self.grid.to_pixel(np.array([(h.x, h.y) for h in hyps], np.float64))
         return np.stack([in_box(rc, box, self.config.pose_box_pad_px) for box in boxes])
 
-    def _box_hypotheses(self, boxes: np.ndarray, hyps: list[Detection], inside=None) -> np.ndarray:
+    def _best_hypothesis_per_box(self, boxes: np.ndarray, hyps: list[Detection], inside=None) -> np.ndarray:
         """(K,) the index in `hyps` of the best-scored hypothesis inside each box, -1 where
         none is. `inside`: `_inside`'s answer, where the caller has it."""
         inside = self._inside(boxes, hyps) if inside is None else inside
@@ -192,13 +192,13 @@ class FrcnnDetector:
 
     def _poses(self, points: np.ndarray, boxes: np.ndarray, hyps: list[Detection], index=None) -> list:
         """Each region's face (x, y, yaw) or None: the best of `hyps` (`_hypotheses`) inside
-        the box when there is one, else the fit of its points. `index`: `_box_hypotheses`'
+        the box when there is one, else the fit of its points. `index`: `_best_hypothesis_per_box`'
         answer, where the caller has it."""
-        index = self._box_hypotheses(boxes, hyps) if index is None else index
+        index = self._best_hypothesis_per_box(boxes, hyps) if index is None else index
         return [(hyps[i].x, hyps[i].y, hyps[i].yaw) if i >= 0 else fit_face(points_in_box(points, self.grid, box))
                 for box, i in zip(boxes, index)]
 
-    def _hypothesis_boxes(self, hyps: list[Detection]) -> np.ndarray:
+    def _face_boxes(self, hyps: list[Detection]) -> np.ndarray:
         """(M, 4) the box of each hypothesis' face line, as the region network was trained to draw it."""
         return np.array([face_box(self.grid, (h.x, h.y, h.yaw), self.arch.box_margin_m) for h in hyps],
                         np.float64).reshape(-1, 4)
@@ -211,21 +211,22 @@ class FrcnnDetector:
         regions one hypothesis poses the best-scored stays, with the higher of its score and
         that of the hypothesis' box. Regions below score_min are dropped after both."""
         inside = self._inside(boxes, hyps)           # every region's box, whatever its score
-        index = self._box_hypotheses(boxes, hyps, inside)
+        index = self._best_hypothesis_per_box(boxes, hyps, inside)
         lonely = np.flatnonzero(~inside.any(axis=0))
         if self.config.line_rescore and (index >= 0).any():
             # one region per hypothesis (the best-scored of those it poses), rescored: else
             # every box around one face would take the face's score, duplicates that cost AP
             used = np.unique(index[index >= 0])
             best = np.array([np.flatnonzero(index == i)[np.argmax(scores[index == i])] for i in used])
-            single = np.concatenate([np.flatnonzero(index < 0), best])
-            single.sort()
-            boxes, scores, index = boxes[single], scores[single].copy(), index[single]
+            kept = np.concatenate([np.flatnonzero(index < 0), best])
+            kept.sort()
+            boxes, scores, index = boxes[kept], scores[kept].copy(), index[kept]
             posed = np.flatnonzero(index >= 0)
-            own = self.classify(img, self._hypothesis_boxes([hyps[i] for i in index[posed]]))
+            own = self.classify(img, self._face_boxes([hyps[i] for i in index[posed]]))
             scores[posed] = np.maximum(scores[posed], own)
-        more = self._hypothesis_boxes([hyps[i] for i in lonely])
-        boxes, scores = np.concatenate([boxes, more]), np.concatenate([scores, self.classify(img, more)])
+        lonely_boxes = self._face_boxes([hyps[i] for i in lonely])
+        boxes = np.concatenate([boxes, lonely_boxes])
+        scores = np.concatenate([scores, self.classify(img, lonely_boxes)])
         index = np.concatenate([index, lonely])
         keep = scores >= self.config.score_min
         return boxes[keep], scores[keep], self._poses(points, boxes[keep], hyps, index[keep])
