@@ -176,9 +176,7 @@ def train(frames, arch: Arch, seed: int, epochs: tuple[int, int], checkpoint: Pa
         t_region = time.perf_counter() - t0
         # subnormal weights (18 % of them after 5 epochs on PDT + the sims) put every product
         # with them, and so the mining below, on the CPU's slow path (`weights.flush_subnormals`)
-        with torch.no_grad():
-            for t in region.state_dict().values():
-                flush_subnormals(t)
+        flush_subnormals(region.state_dict())
         task = bar.add_task("mining region images", total=len(frames), loss="-")
         xs, ys, _, _ = build_crop_set(frames, arch, seed, region, progress=lambda: bar.advance(task))
         for epoch in range(done["classifier"], epochs[1]):

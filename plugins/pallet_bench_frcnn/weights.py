@@ -82,18 +82,19 @@ def load(path) -> dict:
             if isinstance(t, torch.Tensor) and t.is_floating_point() and not bool(torch.isfinite(t).all()):
                 raise WeightsError(f"{path}: tensor {key}.{name} has non-finite values (a diverged training?)")
     for key in ("region", "classifier", "fine"):
-        for t in (data.get(key) or {}).values():
-            flush_subnormals(t)
+        flush_subnormals(data.get(key) or {})
     return data
 
 
-def flush_subnormals(t) -> None:
-    """Set a float tensor's subnormal values (below the dtype's smallest normal number) to 0,
-    in place. A handful of them in a network makes the CPU take its slow path on every
-    product with them: a region network trained on PDT and the simulated suites had 18 % of
-    its weights subnormal and ran 4x slower (35 vs 8.7 ms a frame). Their value, < 1.2e-38,
-    changes no output."""
+def flush_subnormals(state: dict) -> None:
+    """Set the subnormal values (below the dtype's smallest normal number) of a state dict's
+    float tensors to 0, in place. A handful of them in a network makes the CPU take its slow
+    path on every product with them: a region network trained on PDT and the simulated
+    suites had 18 % of its weights subnormal and ran 4x slower (35 vs 8.7 ms a frame). Their
+    value, < 1.2e-38, changes no output."""
     import torch
 
-    if isinstance(t, torch.Tensor) and t.is_floating_point():
-        t[t.abs() < torch.finfo(t.dtype).tiny] = 0.0
+    with torch.no_grad():
+        for t in state.values():
+            if isinstance(t, torch.Tensor) and t.is_floating_point():
+                t[t.abs() < torch.finfo(t.dtype).tiny] = 0.0
